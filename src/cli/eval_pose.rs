@@ -1,0 +1,131 @@
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Args;
+use teabud::cloud::ply;
+use teabud::eval::{GroundTruth, Summary, Trial, summarise};
+use teabud::pose::init::Init;
+use teabud::pose::refine::Refine;
+use teabud::pose::{Deviation, Method, PoseEstimator, PoseParams};
+
+use super::PoseArgs;
+
+#[derive(Args)]
+pub struct EvalPoseCmd {
+    /// Directory holding gt.json and its PLY files.
+    dir: PathBuf,
+    /// Methods to compare. `pca`: the baseline; `opvsm`: the settings of this command line
+    /// (the shipped defaults); `opvsm-paper`: the paper's equal-spacing start and frame;
+    /// `opvsm-axis`, `opvsm-tips`: other starts of ours; `opvsm-geo-stemaxis`,
+    /// `opvsm-geo-stem`: the geodesic start with the stem-line refinements.
+    #[arg(long, value_delimiter = ',', default_value = "pca,opvsm-paper,opvsm")]
+    methods: Vec<String>,
+    /// Evaluate only the first N clouds.
+    #[arg(long)]
+    limit: Option<usize>,
+    /// Print JSON (one summary per method) instead of a table.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    pose: PoseArgs,
+}
+
+fn variant(name: &str, base: &PoseArgs) -> anyhow::Result<PoseParams> {
+    let mut p = base.params(Method::Opvsm)?;
+    match name {
+        "pca" => p.method = Method::Pca,
+        // The command line's settings (the shipped defaults unless overridden).
+        "opvsm" => {}
+        // The paper: equal-spacing start, roles as initialised, its frame.
+        "opvsm-paper" => (p.init, p.refine) = (Init::Paper, Refine::Off),
+        "opvsm-axis" => (p.init, p.refine) = (Init::Axis, Refine::Off),
+        "opvsm-tips" => (p.init, p.refine) = (Init::Tips, Refine::Off),
+        "opvsm-geo-stemaxis" => (p.init, p.refine) = (Init::Geodesic, Refine::StemAxis),
+        "opvsm-geo-stem" => (p.init, p.refine) = (Init::Geodesic, Refine::Stem),
+        other => anyhow::bail!("--methods: unknown method `{other}`"),
+    }
+    Ok(p)
+}
+
+impl EvalPoseCmd {
+    pub fn run(self) -> anyhow::Result<ExitCode> {
+        let gt_path = self.dir.join("gt.json");
+        let text =
+            std::fs::read_to_string(&gt_path).with_context(|| format!("{}", gt_path.display()))?;
+        let gt: GroundTruth =
+            serde_json::from_str(&text).with_context(|| format!("{}", gt_path.display()))?;
+        let take = self.limit.unwrap_or(usize::MAX);
+        let mut clouds = Vec::new();
+        for c in gt.clouds.iter().take(take) {
+            let pts = ply::read(self.dir.join(&c.file))?;
+            let truth = c.pose().with_context(|| {
+                format!(
+                    "{}: {}: degenerate true vertices",
+                    gt_path.display(),
+                    c.file
+                )
+            })?;
+            clouds.push((pts, truth));
+        }
+        let mut est = PoseEstimator::new();
+        let mut summaries: Vec<Summary> = Vec::new();
+        for name in &self.methods {
+            let params = variant(name, &self.pose)?;
+            let trials: Vec<Trial> = clouds
+                .iter()
+                .map(|(pts, truth)| match est.estimate(&pts.points, &params) {
+                    Ok(e) => Trial {
+                        deviation: Some(Deviation::between(&e.pose, truth)),
+                        time_ms: e.elapsed.as_secs_f64() * 1e3,
+                        points_used: e.points_used,
+                        truncated: e.truncated,
+                    },
+                    Err(_) => Trial {
+                        deviation: None,
+                        time_ms: 0.0,
+                        points_used: 0,
+                        truncated: false,
+                    },
+                })
+                .collect();
+            summaries.push(summarise(name, &trials));
+        }
+        if self.json {
+            println!("{}", serde_json::to_string_pretty(&summaries)?);
+            return Ok(ExitCode::SUCCESS);
+        }
+        println!("{} clouds from {}", clouds.len(), self.dir.display());
+        println!(
+            "{:<16} {:>8} {:>15} {:>17} {:>10} {:>15} {:>7} {:>5}",
+            "method",
+            "correct",
+            "Z deg med/p90",
+            "origin mm med/p90",
+            "plane med",
+            "time ms med/p99",
+            "points",
+            "cut"
+        );
+        for s in &summaries {
+            println!(
+                "{:<16} {:>7.1}% {:>7.2} /{:>6.2} {:>8.2} /{:>7.2} {:>10.2} {:>7.3} /{:>6.3} {:>7.0} {:>5}",
+                s.method,
+                s.correct_pct,
+                s.z_deg.0,
+                s.z_deg.1,
+                s.origin_mm.0,
+                s.origin_mm.1,
+                s.plane_deg_median,
+                s.time_ms.0,
+                s.time_ms.1,
+                s.points_used_median,
+                s.truncated
+            );
+        }
+        println!(
+            "correct: Z error <= 15 deg and origin error <= 5 mm; failed estimates count as wrong"
+        );
+        Ok(ExitCode::SUCCESS)
+    }
+}

@@ -1,0 +1,131 @@
+//! Subcommands. Each parses its arguments, calls the library and prints; errors carry
+//! context naming the file and what failed.
+
+mod eval_pose;
+mod loss_cmd;
+mod pose_cmd;
+mod synth;
+
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::{Args, Parser, Subcommand};
+use teabud::pose::init::Init;
+use teabud::pose::refine::Refine;
+use teabud::pose::{Method, PoseParams};
+
+#[derive(Parser)]
+#[command(
+    name = "teabud",
+    version,
+    about = "Tea bud (BL1) detection and 6-DOF pose for a picking robot"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Estimate the pose of the bud in one cloud (voxel filter + OPVSM or PCA).
+    Pose(pose_cmd::PoseCmd),
+    /// Report the paper's loss, term by term, of a given vertex set on a cloud as given.
+    Loss(loss_cmd::LossCmd),
+    /// Run every cloud of a gt.json directory through each method and report accuracy.
+    EvalPose(eval_pose::EvalPoseCmd),
+    /// Generate synthetic data with ground truth.
+    #[command(subcommand)]
+    Synth(synth::SynthCmd),
+}
+
+/// Pose parameters shared by `pose` and `eval-pose`.
+#[derive(Args, Debug, Clone)]
+pub struct PoseArgs {
+    /// Graph size n (vertices v0..vn): 3 for BL1, 4 for BL2.
+    #[arg(long, default_value_t = 3)]
+    n: usize,
+    /// Neighbours tried per query vertex.
+    #[arg(long, default_value_t = PoseParams::default().k)]
+    k: usize,
+    /// Iteration limit T (loss evaluations over all restarts).
+    #[arg(long = "max-iterations", default_value_t = PoseParams::default().max_iterations)]
+    max_iterations: usize,
+    /// Time budget of voxel filter + search, milliseconds.
+    #[arg(long = "budget-ms", default_value_t = PoseParams::default().budget.as_secs_f64() * 1e3)]
+    budget_ms: f64,
+    /// Most points handed to the search (the grid grows until the cloud fits).
+    #[arg(long = "max-points", default_value_t = PoseParams::default().max_points)]
+    max_points: usize,
+    /// Voxel cell "X,Y,Z" in metres.
+    #[arg(long, default_value = "0.002,0.002,0.001", value_parser = parse_vec3)]
+    voxel: [f32; 3],
+    /// Initial vertex sets: `paper` (equal spacing), or ours: `geodesic` (default), `axis`,
+    /// `tips`.
+    #[arg(long, value_enum, default_value_t = Init::Geodesic)]
+    init: Init,
+    /// Refinement after the search: `off` (default) is the paper's frame.
+    #[arg(long, value_enum, default_value_t = Refine::Off)]
+    refine: Refine,
+    /// Picking point distance below the origin along the stem, millimetres.
+    #[arg(long = "picking-mm", default_value_t = 5.0)]
+    picking_mm: f64,
+    /// World-up in the camera frame "x,y,z" (prior for telling the stem from the bud);
+    /// "0,0,0" for none.
+    #[arg(long, default_value = "0,-1,0", value_parser = parse_vec3)]
+    up: [f32; 3],
+}
+
+impl PoseArgs {
+    fn params(&self, method: Method) -> anyhow::Result<PoseParams> {
+        if !(self.budget_ms.is_finite() && self.budget_ms >= 0.0) {
+            anyhow::bail!(
+                "--budget-ms {} must be a non-negative number",
+                self.budget_ms
+            );
+        }
+        let p = PoseParams {
+            method,
+            n: self.n,
+            k: self.k,
+            max_iterations: self.max_iterations,
+            budget: Duration::from_secs_f64(self.budget_ms / 1e3),
+            voxel_cell: self.voxel,
+            max_points: self.max_points,
+            init: self.init,
+            refine: self.refine,
+            picking_distance: self.picking_mm / 1e3,
+            up: self.up.map(|c| c as f64),
+        };
+        p.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(p)
+    }
+}
+
+/// Parses "x,y,z" (metres).
+pub fn parse_vec3(s: &str) -> Result<[f32; 3], String> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|t| {
+            t.trim()
+                .parse::<f32>()
+                .map_err(|_| format!("`{t}` is not a number"))
+        })
+        .collect::<Result<_, _>>()?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([*x, *y, *z]),
+        _ => Err(format!(
+            "expected three finite numbers \"x,y,z\", got `{s}`"
+        )),
+    }
+}
+
+/// Parses and runs the command line.
+pub fn run() -> anyhow::Result<ExitCode> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Pose(c) => c.run(),
+        Command::Loss(c) => c.run(),
+        Command::EvalPose(c) => c.run(),
+        Command::Synth(c) => c.run(),
+    }
+}

@@ -1,0 +1,53 @@
+//! Point clouds: the f32 cloud type, PLY input/output and the voxel filter.
+//!
+//! Clouds are in metres in the camera frame of librealsense: x right, y down, z forward.
+//! Everything here except [`ply`]'s file helpers is pure: plain data in, plain data out.
+
+pub mod ply;
+pub mod voxel;
+
+pub use voxel::{VoxelFilter, VoxelOutcome};
+
+/// A point in metres, camera frame (x right, y down, z forward).
+pub type Point = [f32; 3];
+
+/// A point cloud: positions in metres, camera frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PointCloud {
+    /// The points, in the order they were read or produced.
+    pub points: Vec<Point>,
+}
+
+impl PointCloud {
+    /// Wraps a vector of points.
+    pub fn new(points: Vec<Point>) -> Self {
+        Self { points }
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    /// True when the cloud holds no point.
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// Index of the first point with a NaN or infinite coordinate, if any.
+    pub fn first_non_finite(&self) -> Option<usize> {
+        first_non_finite(&self.points)
+    }
+}
+
+/// Index of the first point with a NaN or infinite coordinate, if any.
+pub fn first_non_finite(points: &[Point]) -> Option<usize> {
+    points.iter().position(|p| !p.iter().all(|c| c.is_finite()))
+}
+
+/// Squared Euclidean distance.
+#[inline]
+pub fn dist2(a: &Point, b: &Point) -> f32 {
+    let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+}

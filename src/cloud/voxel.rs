@@ -1,0 +1,242 @@
+//! The paper's voxel filter (section 3.2.2) and the cap on the size of the cloud handed to
+//! OPVSM.
+//!
+//! Grid: 2 mm x 2 mm x 1 mm by default (x, y, z of the camera frame; depth is finer because
+//! the camera's depth resolution is). Each occupied cell keeps **the input point nearest to
+//! the cell's centre**, not the centroid: OPVSM's vertices must stay real measured points.
+//!
+//! The grid is anchored at the cloud's minimum corner, so translating a cloud translates the
+//! result; output points are ordered by cell (x-major), so the result does not depend on the
+//! order of the input points. Ties on the distance to the centre are broken by the
+//! coordinates themselves, for the same reason.
+//!
+//! **The cap.** [`VoxelFilter::filter_capped`] guarantees at most `cap` output points: when
+//! the base grid leaves more, every cell edge is grown by [`GROWTH`] and the filter re-run
+//! (from the raw input, so the kept points are still nearest their cell's centre) until the
+//! cloud fits. The grid actually used is reported, so the caller can log it.
+
+use super::Point;
+
+/// Factor applied to every cell edge per round while a cloud is over the cap.
+pub const GROWTH: f32 = 1.25;
+/// Rounds of growth before giving up on the grid and subsampling (never reached on clouds of
+/// physical size: 1.25^40 is a 7500x larger cell).
+const MAX_ROUNDS: usize = 40;
+
+/// What one capped voxel pass did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VoxelOutcome {
+    /// Points given to the filter.
+    pub points_in: usize,
+    /// Points kept.
+    pub points_out: usize,
+    /// Cell edge lengths actually used, metres.
+    pub cell: [f32; 3],
+    /// How many times the grid was grown to meet the cap.
+    pub growth_rounds: usize,
+}
+
+/// A voxel filter with reusable scratch buffers (no allocation per frame once warm).
+#[derive(Debug, Default, Clone)]
+pub struct VoxelFilter {
+    scratch: Vec<Entry>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Entry {
+    key: u64,
+    d2: f32,
+    index: u32,
+}
+
+impl VoxelFilter {
+    /// A filter with empty scratch buffers.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Filters `points` on a grid of `cell` (metres) into `out` (cleared first).
+    ///
+    /// Non-finite points are skipped. `cell` must be positive and finite.
+    pub fn filter(&mut self, points: &[Point], cell: [f32; 3], out: &mut Vec<Point>) {
+        out.clear();
+        let Some(min) = min_corner(points) else {
+            return;
+        };
+        self.scratch.clear();
+        for (i, p) in points.iter().enumerate() {
+            if !p.iter().all(|c| c.is_finite()) {
+                continue;
+            }
+            let mut k = [0u64; 3];
+            let mut d2 = 0.0f32;
+            for a in 0..3 {
+                let rel = (p[a] - min[a]) / cell[a];
+                let cell_index = rel.floor().max(0.0);
+                // 21 bits per axis: two million cells an axis, far beyond any bud cloud; a
+                // larger extent saturates into the last cell instead of wrapping.
+                k[a] = (cell_index as u64).min((1 << 21) - 1);
+                let centre = (cell_index + 0.5) * cell[a];
+                let off = (p[a] - min[a]) - centre;
+                d2 += off * off;
+            }
+            self.scratch.push(Entry {
+                key: (k[0] << 42) | (k[1] << 21) | k[2],
+                d2,
+                index: i as u32,
+            });
+        }
+        self.scratch.sort_unstable_by(|a, b| {
+            a.key
+                .cmp(&b.key)
+                .then(a.d2.total_cmp(&b.d2))
+                .then_with(|| cmp_point(&points[a.index as usize], &points[b.index as usize]))
+        });
+        let mut last = u64::MAX;
+        for e in &self.scratch {
+            if e.key != last {
+                out.push(points[e.index as usize]);
+                last = e.key;
+            }
+        }
+    }
+
+    /// Filters on `cell`, growing the grid by [`GROWTH`] until at most `cap` points remain.
+    ///
+    /// `cap` must be at least 1. Non-finite points are skipped.
+    pub fn filter_capped(
+        &mut self,
+        points: &[Point],
+        cell: [f32; 3],
+        cap: usize,
+        out: &mut Vec<Point>,
+    ) -> VoxelOutcome {
+        let cap = cap.max(1);
+        let mut size = cell;
+        let mut rounds = 0;
+        loop {
+            self.filter(points, size, out);
+            if out.len() <= cap {
+                break;
+            }
+            if rounds == MAX_ROUNDS {
+                // Unreachable for physical clouds; keep the promise anyway with an even,
+                // order-preserving subsample.
+                let n = out.len();
+                let kept: Vec<Point> = (0..cap).map(|i| out[i * n / cap]).collect();
+                *out = kept;
+                break;
+            }
+            size = size.map(|s| s * GROWTH);
+            rounds += 1;
+        }
+        VoxelOutcome {
+            points_in: points.len(),
+            points_out: out.len(),
+            cell: size,
+            growth_rounds: rounds,
+        }
+    }
+}
+
+fn min_corner(points: &[Point]) -> Option<Point> {
+    let mut min = [f32::INFINITY; 3];
+    let mut any = false;
+    for p in points.iter().filter(|p| p.iter().all(|c| c.is_finite())) {
+        any = true;
+        for a in 0..3 {
+            min[a] = min[a].min(p[a]);
+        }
+    }
+    any.then_some(min)
+}
+
+fn cmp_point(a: &Point, b: &Point) -> std::cmp::Ordering {
+    a[0].total_cmp(&b[0])
+        .then(a[1].total_cmp(&b[1]))
+        .then(a[2].total_cmp(&b[2]))
+}
+
+/// The paper's grid: 2 mm x 2 mm x 1 mm.
+pub const PAPER_CELL: [f32; 3] = [0.002, 0.002, 0.001];
+/// The paper's cap on the cloud handed to OPVSM.
+pub const PAPER_CAP: usize = 800;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keeps_point_nearest_cell_centre() {
+        // Anchor at (0,0,0) by including it; the cell [0,2mm)x[0,2mm)x[0,1mm) holds three
+        // points, the one at (1,1,0.5) mm is its centre.
+        let pts = vec![
+            [0.0, 0.0, 0.0],
+            [0.0011, 0.0009, 0.0005],
+            [0.0019, 0.0019, 0.0009],
+            [0.0030, 0.0, 0.0], // next cell in x
+        ];
+        let mut f = VoxelFilter::new();
+        let mut out = Vec::new();
+        f.filter(&pts, PAPER_CELL, &mut out);
+        assert_eq!(out, vec![[0.0011, 0.0009, 0.0005], [0.0030, 0.0, 0.0]]);
+    }
+
+    #[test]
+    fn order_of_input_does_not_matter() {
+        let pts: Vec<Point> = (0..500)
+            .map(|i| {
+                let t = i as f32 * 0.37;
+                [
+                    t.sin() * 0.02,
+                    t.cos() * 0.015,
+                    0.3 + (t * 0.7).sin() * 0.005,
+                ]
+            })
+            .collect();
+        let mut rev = pts.clone();
+        rev.reverse();
+        let mut f = VoxelFilter::new();
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        f.filter(&pts, PAPER_CELL, &mut a);
+        f.filter(&rev, PAPER_CELL, &mut b);
+        assert_eq!(a, b);
+        assert!(a.len() < pts.len());
+    }
+
+    #[test]
+    fn cap_is_enforced_by_growing_the_grid() {
+        // A dense 60 x 60 mm sheet at 0.5 mm pitch: ~900 cells of 2x2 mm, more than 800.
+        let mut pts = Vec::new();
+        for i in 0..120 {
+            for j in 0..120 {
+                pts.push([i as f32 * 0.0005, j as f32 * 0.0005, 0.3]);
+            }
+        }
+        let mut f = VoxelFilter::new();
+        let mut out = Vec::new();
+        let o = f.filter_capped(&pts, PAPER_CELL, 800, &mut out);
+        assert!(out.len() <= 800, "{}", out.len());
+        assert!(o.growth_rounds >= 1);
+        assert!(o.cell[0] > PAPER_CELL[0]);
+        for p in &out {
+            assert!(pts.contains(p), "voxel output must be input points");
+        }
+        let o2 = f.filter_capped(&pts, PAPER_CELL, 100_000, &mut out);
+        assert_eq!(o2.growth_rounds, 0);
+    }
+
+    #[test]
+    fn empty_and_non_finite_inputs() {
+        let mut f = VoxelFilter::new();
+        let mut out = vec![[1.0, 1.0, 1.0]];
+        f.filter(&[], PAPER_CELL, &mut out);
+        assert!(out.is_empty());
+        f.filter(
+            &[[f32::NAN, 0.0, 0.0], [0.0, f32::INFINITY, 0.0]],
+            PAPER_CELL,
+            &mut out,
+        );
+        assert!(out.is_empty());
+    }
+}

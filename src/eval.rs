@@ -1,0 +1,140 @@
+//! Judging poses against ground truth: the `gt.json` schema and summary statistics.
+
+use serde::{Deserialize, Serialize};
+
+use crate::cloud::Point;
+use crate::pose::{Deviation, Pose};
+
+/// `gt.json` of a directory of synthetic clouds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GroundTruth {
+    /// Always `"m"`.
+    pub units: String,
+    /// One entry per cloud file.
+    pub clouds: Vec<GtCloud>,
+}
+
+/// The true vertices of one cloud.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GtCloud {
+    /// PLY file name, relative to the directory of `gt.json`.
+    pub file: String,
+    /// Bifurcation.
+    pub v0: Point,
+    /// Stem end.
+    pub v1: Point,
+    /// Bud tip.
+    pub v2: Point,
+    /// Leaf tip.
+    pub v3: Point,
+    /// Depth noise the cloud was generated with, mm at 0.35 m (informative).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_mm: Option<f64>,
+    /// Camera-to-bifurcation distance, metres (informative).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distance_m: Option<f64>,
+}
+
+impl GtCloud {
+    /// The true pose.
+    pub fn pose(&self) -> Option<Pose> {
+        Pose::from_vertices(&[self.v0, self.v1, self.v2, self.v3])
+    }
+}
+
+/// Summary of one method over a set of clouds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Method label.
+    pub method: String,
+    /// Clouds given.
+    pub clouds: usize,
+    /// Clouds with a pose (the rest failed with an error).
+    pub estimated: usize,
+    /// Share of all clouds with a correct pose, percent.
+    pub correct_pct: f64,
+    /// Median and 90th percentile of the Z-axis error, degrees.
+    pub z_deg: (f64, f64),
+    /// Median and 90th percentile of the origin error, mm.
+    pub origin_mm: (f64, f64),
+    /// Median plane (X axis) error, degrees.
+    pub plane_deg_median: f64,
+    /// Median and 99th percentile of the time per cloud, ms.
+    pub time_ms: (f64, f64),
+    /// Median points handed to the search.
+    pub points_used_median: f64,
+    /// Estimates cut short by the budget or T.
+    pub truncated: usize,
+}
+
+/// Nearest-rank percentile (q in 0..=1) of unsorted values; NaN when empty.
+pub fn percentile(values: &[f64], q: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    v[rank - 1]
+}
+
+/// One cloud's result for [`summarise`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trial {
+    /// Errors against the truth, or None when the estimate failed.
+    pub deviation: Option<Deviation>,
+    /// Time, ms.
+    pub time_ms: f64,
+    /// Points handed to the search.
+    pub points_used: usize,
+    /// Cut short.
+    pub truncated: bool,
+}
+
+/// Summarises trials of one method.
+pub fn summarise(method: &str, trials: &[Trial]) -> Summary {
+    let ok: Vec<Deviation> = trials.iter().filter_map(|t| t.deviation).collect();
+    let col = |f: fn(&Deviation) -> f64| ok.iter().map(f).collect::<Vec<_>>();
+    let z = col(|d| d.z_deg);
+    let o = col(|d| d.origin_m * 1e3);
+    let pl = col(|d| d.plane_deg);
+    let t: Vec<f64> = trials.iter().map(|t| t.time_ms).collect();
+    let pts: Vec<f64> = trials.iter().map(|t| t.points_used as f64).collect();
+    Summary {
+        method: method.to_string(),
+        clouds: trials.len(),
+        estimated: ok.len(),
+        correct_pct: 100.0 * ok.iter().filter(|d| d.correct()).count() as f64
+            / trials.len().max(1) as f64,
+        z_deg: (percentile(&z, 0.5), percentile(&z, 0.9)),
+        origin_mm: (percentile(&o, 0.5), percentile(&o, 0.9)),
+        plane_deg_median: percentile(&pl, 0.5),
+        time_ms: (percentile(&t, 0.5), percentile(&t, 0.99)),
+        points_used_median: percentile(&pts, 0.5),
+        truncated: trials.iter().filter(|t| t.truncated).count(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles() {
+        let v = [5.0, 1.0, 4.0, 2.0, 3.0];
+        assert_eq!(percentile(&v, 0.5), 3.0);
+        assert_eq!(percentile(&v, 0.9), 5.0);
+        assert_eq!(percentile(&v, 0.0), 1.0);
+        assert!(percentile(&[], 0.5).is_nan());
+    }
+
+    #[test]
+    fn gt_schema_round_trip() {
+        let j = r#"{"units":"m","clouds":[{"file":"a.ply","v0":[0,0,0.3],"v1":[0,0.01,0.3],"v2":[0.01,-0.01,0.3],"v3":[-0.01,-0.01,0.31]}]}"#;
+        let g: GroundTruth = serde_json::from_str(j).unwrap();
+        assert_eq!(g.clouds[0].file, "a.ply");
+        assert!(g.clouds[0].pose().is_some());
+        let back: GroundTruth = serde_json::from_str(&serde_json::to_string(&g).unwrap()).unwrap();
+        assert_eq!(back, g);
+    }
+}

@@ -1,0 +1,15 @@
+//! teabud: onboard perception for a tea-picking robot.
+//!
+//! From an RGB-D stream, find every tea bud ("one bud and one leaf", BL1) and give the
+//! picking arm its 6-DOF pose. The method is Chen et al.'s improved YOLOv5 detector and the
+//! Optimal Pose-Vertices Search Method (OPVSM); see `README.md` and `docs/`.
+//!
+//! Layout follows the dataflow: [`source`] (recordings, synthetic data) -> [`cloud`] (point
+//! clouds, filters) -> [`pose`] (OPVSM, PCA baseline). Algorithm modules are pure.
+
+#![warn(missing_docs)]
+
+pub mod cloud;
+pub mod eval;
+pub mod pose;
+pub mod source;

@@ -1,0 +1,315 @@
+//! Initial vertex sets of the search.
+//!
+//! The paper "selects vertices from the pointcloud at equal spacing" and loses its 10 % to
+//! local optima from that start. [`Init::Paper`] reproduces it (points at equal index
+//! spacing in the cloud's canonical voxel order). [`Init::Axis`] is ours: it places the graph
+//! along the cloud's principal axis, v1 at one extreme, the bud and leaf vertices at the far
+//! extremes spread across the second axis, v0 on the axis between; it runs once for each
+//! orientation of the axis (the stem may be at either end) and the lower final loss wins.
+
+use super::pca::Axes;
+use super::search::VertexIndices;
+use crate::cloud::{Point, dist2};
+
+/// How to choose the initial vertex set(s).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Init {
+    /// The paper's: equal spacing through the cloud, one start.
+    Paper,
+    /// Ours: along the principal axis, both orientations.
+    Axis,
+    /// Ours: the cloud's extremities (farthest-point sampling) as stem, bud and leaf tips,
+    /// v0 at the point nearest all tips (Euclidean).
+    Tips,
+    /// Ours: the same along the surface: tips by farthest-point sampling of geodesic
+    /// distances on a 5 mm neighbour graph, v0 the geodesic median of the tips (the junction
+    /// of a star-shaped cloud).
+    Geodesic,
+}
+
+/// Most initial sets one search may get.
+pub const MAX_STARTS: usize = 4;
+/// Fraction of the axis extent, from the stem end, where v0 starts.
+const V0_FRACTION: f64 = 0.35;
+/// Share of the axis extent, at the far end, where bud and leaf vertices start.
+const FAR_SHARE: f64 = 0.3;
+
+/// The initial sets for a cloud of at least n + 1 distinct points.
+pub fn initial_sets(
+    cloud: &[Point],
+    axes: &Axes,
+    n: usize,
+    init: Init,
+) -> heapless::Vec<VertexIndices, MAX_STARTS> {
+    let mut out = heapless::Vec::new();
+    let z = cloud.len();
+    match init {
+        Init::Paper => {
+            let _ = out.push((0..=n).map(|i| (i * z / (n + 1)) as u32).collect());
+        }
+        Init::Axis => {
+            for sign in [1.0, -1.0] {
+                let _ = out.push(axis_start(cloud, axes, n, sign));
+            }
+        }
+        Init::Tips => tips_starts(cloud, axes, n, &mut out),
+        Init::Geodesic => {
+            let mut g = Geodesic::default();
+            if let Some(v) = g.start(cloud, n) {
+                let _ = out.push(v);
+            } else {
+                tips_starts(cloud, axes, n, &mut out);
+            }
+        }
+    }
+    out
+}
+
+/// Neighbour radius of the geodesic graph, metres: a voxel diagonal (2.4 mm) plus holes.
+const GRAPH_RADIUS_M: f32 = 0.005;
+
+/// Geodesic distances on the cloud's neighbour graph, with buffers reused.
+#[derive(Debug, Default, Clone)]
+pub struct Geodesic {
+    offsets: Vec<u32>,
+    edges: Vec<(u32, f32)>,
+    dist: Vec<[f32; MAX_STARTS]>,
+    heap: std::collections::BinaryHeap<std::cmp::Reverse<(u32, u32)>>,
+}
+
+impl Geodesic {
+    fn build(&mut self, cloud: &[Point]) {
+        let r2 = GRAPH_RADIUS_M * GRAPH_RADIUS_M;
+        self.offsets.clear();
+        self.edges.clear();
+        for p in cloud {
+            self.offsets.push(self.edges.len() as u32);
+            for (j, q) in cloud.iter().enumerate() {
+                let d = dist2(p, q);
+                if d <= r2 && d > 0.0 {
+                    self.edges.push((j as u32, d.sqrt()));
+                }
+            }
+        }
+        self.offsets.push(self.edges.len() as u32);
+    }
+
+    /// Dijkstra from `src` into slot `slot` of `dist` (infinity where unreachable).
+    fn run(&mut self, src: u32, slot: usize) {
+        for d in self.dist.iter_mut() {
+            d[slot] = f32::INFINITY;
+        }
+        self.heap.clear();
+        self.dist[src as usize][slot] = 0.0;
+        // Non-negative f32 order like their bit patterns.
+        self.heap.push(std::cmp::Reverse((0f32.to_bits(), src)));
+        while let Some(std::cmp::Reverse((db, u))) = self.heap.pop() {
+            let du = f32::from_bits(db);
+            if du > self.dist[u as usize][slot] {
+                continue;
+            }
+            let (a, b) = (
+                self.offsets[u as usize] as usize,
+                self.offsets[u as usize + 1] as usize,
+            );
+            for k in a..b {
+                let (v, w) = self.edges[k];
+                let nd = du + w;
+                if nd < self.dist[v as usize][slot] {
+                    self.dist[v as usize][slot] = nd;
+                    self.heap.push(std::cmp::Reverse((nd.to_bits(), v)));
+                }
+            }
+        }
+    }
+
+    /// v0 and n tips, or None when the graph is too broken to tell (then Euclidean tips).
+    pub fn start(&mut self, cloud: &[Point], n: usize) -> Option<VertexIndices> {
+        if n > MAX_STARTS || cloud.len() < n + 1 {
+            return None;
+        }
+        self.build(cloud);
+        self.dist.clear();
+        self.dist.resize(cloud.len(), [f32::INFINITY; MAX_STARTS]);
+        // Seed: the point with the most neighbours lies in the main component.
+        let seed = (0..cloud.len())
+            .max_by_key(|&i| (self.offsets[i + 1] - self.offsets[i], std::cmp::Reverse(i)))
+            .unwrap_or(0) as u32;
+        self.run(seed, 0);
+        let reach = |d: &[f32; MAX_STARTS], s: usize| d[s].is_finite();
+        let far = |dist: &[[f32; MAX_STARTS]], score: &dyn Fn(&[f32; MAX_STARTS]) -> f32| {
+            let mut best = (f32::NEG_INFINITY, u32::MAX);
+            for (i, d) in dist.iter().enumerate() {
+                let s = score(d);
+                if s.is_finite() && s > best.0 {
+                    best = (s, i as u32);
+                }
+            }
+            best.1
+        };
+        let mut tips = VertexIndices::new();
+        let t0 = far(&self.dist, &|d| {
+            if reach(d, 0) { d[0] } else { f32::NEG_INFINITY }
+        });
+        if t0 == u32::MAX {
+            return None;
+        }
+        let _ = tips.push(t0);
+        self.run(t0, 0);
+        while tips.len() < n {
+            let k = tips.len();
+            let t = far(&self.dist, &|d| {
+                let m = d[..k].iter().cloned().fold(f32::INFINITY, f32::min);
+                if m.is_finite() { m } else { f32::NEG_INFINITY }
+            });
+            if t == u32::MAX || tips.contains(&t) {
+                return None;
+            }
+            let _ = tips.push(t);
+            self.run(t, k);
+        }
+        let v0 = far(&self.dist, &|d| {
+            let s: f32 = d[..n].iter().sum();
+            if s.is_finite() { -s } else { f32::NEG_INFINITY }
+        });
+        if v0 == u32::MAX || tips.contains(&v0) {
+            return None;
+        }
+        let mut v = VertexIndices::new();
+        let _ = v.push(v0);
+        v.extend(tips.iter().copied());
+        Some(v)
+    }
+}
+
+/// Farthest-point sampling of n extremities, then one start per choice of the stem tip.
+fn tips_starts(
+    cloud: &[Point],
+    axes: &Axes,
+    n: usize,
+    out: &mut heapless::Vec<VertexIndices, MAX_STARTS>,
+) {
+    let c = axes.centroid;
+    let c = [c.x as f32, c.y as f32, c.z as f32];
+    let mut tips = VertexIndices::new();
+    let first = far_from(cloud, |p| dist2(p, &c));
+    let _ = tips.push(first);
+    while tips.len() < n {
+        let t = far_from(cloud, |p| {
+            tips.iter()
+                .map(|&i| dist2(p, &cloud[i as usize]))
+                .fold(f32::INFINITY, f32::min)
+        });
+        if tips.contains(&t) {
+            break;
+        }
+        let _ = tips.push(t);
+    }
+    // v0: the point with the least summed distance to the tips (the junction of the arms).
+    let v0 = (0..cloud.len() as u32)
+        .filter(|i| !tips.contains(i))
+        .min_by(|&a, &b| {
+            let s = |i: u32| {
+                tips.iter()
+                    .map(|&t| dist2(&cloud[i as usize], &cloud[t as usize]).sqrt())
+                    .sum::<f32>()
+            };
+            s(a).total_cmp(&s(b)).then(a.cmp(&b))
+        })
+        .unwrap_or(0);
+    for stem in 0..tips.len().min(MAX_STARTS) {
+        let mut v = VertexIndices::new();
+        let _ = v.push(v0);
+        let _ = v.push(tips[stem]);
+        for (j, &t) in tips.iter().enumerate() {
+            if j != stem {
+                let _ = v.push(t);
+            }
+        }
+        if v.len() == n + 1 {
+            let _ = out.push(v);
+        }
+    }
+}
+
+fn far_from(cloud: &[Point], score: impl Fn(&Point) -> f32) -> u32 {
+    let mut best = (f32::NEG_INFINITY, 0u32);
+    for (i, p) in cloud.iter().enumerate() {
+        let s = score(p);
+        if s > best.0 {
+            best = (s, i as u32);
+        }
+    }
+    best.1
+}
+
+fn axis_start(cloud: &[Point], axes: &Axes, n: usize, sign: f64) -> VertexIndices {
+    let c = axes.centroid;
+    let a1 = axes.axes[0] * sign;
+    let a2 = axes.axes[1];
+    let proj = |p: &Point, a: &nalgebra::Vector3<f64>| {
+        (p[0] as f64 - c.x) * a.x + (p[1] as f64 - c.y) * a.y + (p[2] as f64 - c.z) * a.z
+    };
+    let (mut smin, mut smax, mut imin) = (f64::INFINITY, f64::NEG_INFINITY, 0u32);
+    for (i, p) in cloud.iter().enumerate() {
+        let s = proj(p, &a1);
+        if s < smin {
+            (smin, imin) = (s, i as u32);
+        }
+        smax = smax.max(s);
+    }
+    let range = smax - smin;
+    let mut v = VertexIndices::new();
+    let _ = v.push(0); // v0, set below
+    let _ = v.push(imin);
+    // Bud and leaf vertices: the far end's points ranked across the second axis.
+    let mut far: Vec<(f64, u32)> = cloud
+        .iter()
+        .enumerate()
+        .filter(|(_, p)| proj(p, &a1) >= smax - FAR_SHARE * range)
+        .map(|(i, p)| (proj(p, &a2), i as u32))
+        .collect();
+    far.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let leaves = n - 1;
+    for j in 0..leaves {
+        let r = if leaves == 1 {
+            far.len() / 2
+        } else {
+            j * (far.len() - 1) / (leaves - 1)
+        };
+        let i = pick_free(cloud, &v, far.get(r).map(|x| x.1).unwrap_or(0));
+        let _ = v.push(i);
+    }
+    // v0 on the axis between the stem end and the far end.
+    let t = smin + V0_FRACTION * range;
+    let target = [
+        (c.x + a1.x * t) as f32,
+        (c.y + a1.y * t) as f32,
+        (c.z + a1.z * t) as f32,
+    ];
+    v[0] = nearest_free(cloud, &v[1..], &target);
+    v
+}
+
+/// `want`, or the point nearest to it that is not already a vertex.
+fn pick_free(cloud: &[Point], taken: &[u32], want: u32) -> u32 {
+    if taken.contains(&want) {
+        nearest_free(cloud, taken, &cloud[want as usize])
+    } else {
+        want
+    }
+}
+
+fn nearest_free(cloud: &[Point], taken: &[u32], target: &Point) -> u32 {
+    let mut best = (f32::INFINITY, 0u32);
+    for (i, p) in cloud.iter().enumerate() {
+        let d = dist2(p, target);
+        if d < best.0 && !taken.contains(&(i as u32)) {
+            best = (d, i as u32);
+        }
+    }
+    best.1
+}

@@ -1,0 +1,557 @@
+//! The OPVSM loss (paper eqs. 3-7, read as `shared/specs/opvsm.md` settles it).
+//!
+//! Every cloud point belongs to exactly one element of the graph, the nearest: a vertex, or an
+//! edge (the segment v0 -> v_{j+1}). Nearest is decided on squared distances, lowest index
+//! first on exact ties. An edge claims a point only when the point's foot lies strictly
+//! inside the segment (0 < t < 1) and the edge is nearer than the nearest vertex by more than
+//! [`TIE_TOLERANCE`].
+//!
+//! [`loss`] is the plain, full recompute: the reference, and what `teabud loss` reports.
+//! [`LossEvaluator`] is the search's fast path: when only vertex `q` moves it caches, per
+//! point, the nearest of the elements that do not move, so one candidate costs two distances
+//! per point (for q >= 1) instead of 2n + 1. Both take the same decisions in the same order,
+//! so they give bit-identical totals (tested).
+
+use crate::cloud::Point;
+
+/// Most vertices a graph may have (n <= 7: BL1 is n = 3, BL2 n = 4).
+pub const MAX_VERTICES: usize = 8;
+/// Least vertices a graph may have (v0, a stem and one more: n = 2).
+pub const MIN_VERTICES: usize = 3;
+/// Distance tolerance (metres) by which an edge must beat every vertex to own a point.
+pub const TIE_TOLERANCE: f32 = 1e-6;
+
+/// Per-vertex or per-edge set sizes, fixed capacity.
+pub type Sizes = heapless::Vec<usize, MAX_VERTICES>;
+
+/// The loss of one vertex set on one cloud, term by term.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LossParts {
+    /// L = (1 + eta)(L_s + L_v + L_e).
+    pub total: f64,
+    /// L_s: mean + standard deviation of v0's set.
+    pub ls: f64,
+    /// L_v: sum over v1..vn of |P_vi|^2 / Z (mu + sigma).
+    pub lv: f64,
+    /// L_e: sum over edges of (1 + |P_ej| / Z)^2 (mu + sigma).
+    pub le: f64,
+    /// eta = eta_angle + eta_length.
+    pub eta: f64,
+    /// The angle penalty: 0.01, 0.1 or 5.
+    pub eta_angle: f64,
+    /// The length penalty: 0 or 5.
+    pub eta_length: f64,
+    /// Z, the number of cloud points.
+    pub points: usize,
+    /// |P_s|, |P_v1|, .. |P_vn|: points owned by each vertex.
+    pub vertex_sets: Sizes,
+    /// |P_e0| .. |P_e(n-1)|: points owned by each edge.
+    pub edge_sets: Sizes,
+}
+
+/// A vertex set the loss cannot be computed for.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LossError {
+    /// The graph has too few or too many vertices.
+    #[error("a graph needs {MIN_VERTICES} to {MAX_VERTICES} vertices (v0..vn), got {0}")]
+    VertexCount(usize),
+    /// A vertex has a NaN or infinite coordinate.
+    #[error("vertex v{0} has a non-finite coordinate")]
+    NonFiniteVertex(usize),
+}
+
+/// Running sums of one element's point set.
+#[derive(Debug, Clone, Copy, Default)]
+struct Acc {
+    n: u32,
+    s: f64,
+    s2: f64,
+}
+
+impl Acc {
+    #[inline]
+    fn add(&mut self, d: f32) {
+        let d = d as f64;
+        self.n += 1;
+        self.s += d;
+        self.s2 += d * d;
+    }
+    /// mu + sigma (population), 0 for an empty set.
+    fn mu_sigma(&self) -> f64 {
+        if self.n == 0 {
+            return 0.0;
+        }
+        let n = self.n as f64;
+        let mu = self.s / n;
+        mu + (self.s2 / n - mu * mu).max(0.0).sqrt()
+    }
+}
+
+/// One edge, precomputed for distance queries.
+#[derive(Debug, Clone, Copy)]
+struct Edge {
+    a: Point,
+    e: Point,
+    inv_len2: f32,
+}
+
+impl Edge {
+    #[inline]
+    fn new(a: &Point, b: &Point) -> Self {
+        let e = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let len2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
+        Self {
+            a: *a,
+            e,
+            inv_len2: if len2 > 0.0 { 1.0 / len2 } else { 0.0 },
+        }
+    }
+
+    /// Squared distance to the segment when the foot is strictly inside it, else infinity.
+    #[inline]
+    fn dist2_inside(&self, p: &Point) -> f32 {
+        let w = [p[0] - self.a[0], p[1] - self.a[1], p[2] - self.a[2]];
+        let t = (w[0] * self.e[0] + w[1] * self.e[1] + w[2] * self.e[2]) * self.inv_len2;
+        if t > 0.0 && t < 1.0 {
+            let q = [
+                w[0] - t * self.e[0],
+                w[1] - t * self.e[1],
+                w[2] - t * self.e[2],
+            ];
+            q[0] * q[0] + q[1] * q[1] + q[2] * q[2]
+        } else {
+            f32::INFINITY
+        }
+    }
+}
+
+#[inline]
+fn d2(a: &Point, b: &Point) -> f32 {
+    crate::cloud::dist2(a, b)
+}
+
+/// Decides a point's owner from its nearest vertex and nearest edge (squared distances) and
+/// adds its distance to that owner's sums. Element index: vertex i -> i, edge j -> n + 1 + j.
+#[inline]
+fn assign(accs: &mut [Acc], n: usize, dv2: f32, iv: usize, de2: f32, je: usize) {
+    let dv = dv2.sqrt();
+    if de2.is_finite() {
+        let de = de2.sqrt();
+        if de < dv - TIE_TOLERANCE {
+            accs[n + 1 + je].add(de);
+            return;
+        }
+    }
+    accs[iv].add(dv);
+}
+
+/// The structural penalty eta (eq. 7) of a vertex set: (eta_angle, eta_length).
+pub fn eta(vertices: &[Point]) -> (f64, f64) {
+    let n = vertices.len() - 1;
+    let v0 = vertices[0];
+    let mut edges = [[0.0f64; 3]; MAX_VERTICES];
+    let mut lens = [0.0f64; MAX_VERTICES];
+    for j in 0..n {
+        let e = [
+            (vertices[j + 1][0] - v0[0]) as f64,
+            (vertices[j + 1][1] - v0[1]) as f64,
+            (vertices[j + 1][2] - v0[2]) as f64,
+        ];
+        lens[j] = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+        edges[j] = e;
+    }
+    if lens[..n].iter().any(|&l| l == 0.0) {
+        // A zero-length edge has no direction: the worst case of both penalties.
+        return (5.0, 5.0);
+    }
+    let mut n_angle = 0usize;
+    let mut n_acute = 0usize;
+    let mut min_angle = f64::INFINITY;
+    for a in 0..n {
+        for b in a + 1..n {
+            let dot =
+                edges[a][0] * edges[b][0] + edges[a][1] * edges[b][1] + edges[a][2] * edges[b][2];
+            let cos = (dot / (lens[a] * lens[b])).clamp(-1.0, 1.0);
+            let angle = cos.acos();
+            n_angle += 1;
+            if angle < std::f64::consts::FRAC_PI_2 {
+                n_acute += 1;
+            }
+            min_angle = min_angle.min(angle);
+        }
+    }
+    let (na, nc) = (n_angle as f64, n_acute as f64);
+    let eta_angle = if nc >= 0.7 * na || min_angle < std::f64::consts::PI / 18.0 {
+        5.0
+    } else if nc >= 0.35 * na {
+        0.1
+    } else {
+        0.01
+    };
+    let mean = lens[..n].iter().sum::<f64>() / n as f64;
+    let min = lens[..n].iter().cloned().fold(f64::INFINITY, f64::min);
+    let eta_length = if min / mean <= 0.2 { 5.0 } else { 0.0 };
+    (eta_angle, eta_length)
+}
+
+fn check(vertices: &[Point]) -> Result<(), LossError> {
+    if !(MIN_VERTICES..=MAX_VERTICES).contains(&vertices.len()) {
+        return Err(LossError::VertexCount(vertices.len()));
+    }
+    if let Some(i) = vertices
+        .iter()
+        .position(|v| !v.iter().all(|c| c.is_finite()))
+    {
+        return Err(LossError::NonFiniteVertex(i));
+    }
+    Ok(())
+}
+
+/// Turns the per-element sums into the loss terms.
+fn combine(
+    accs: &[Acc],
+    n: usize,
+    z: usize,
+    (eta_angle, eta_length): (f64, f64),
+) -> (f64, f64, f64, f64) {
+    let zf = z.max(1) as f64;
+    let ls = accs[0].mu_sigma();
+    let lv: f64 = (1..=n)
+        .map(|i| {
+            let c = accs[i].n as f64;
+            c * c / zf * accs[i].mu_sigma()
+        })
+        .sum();
+    let le: f64 = (0..n)
+        .map(|j| {
+            let a = &accs[n + 1 + j];
+            let w = 1.0 + a.n as f64 / zf;
+            w * w * a.mu_sigma()
+        })
+        .sum();
+    let eta = eta_angle + eta_length;
+    ((1.0 + eta) * (ls + lv + le), ls, lv, le)
+}
+
+/// The loss of `vertices` (v0..vn) on `points`, full recompute, with every term.
+///
+/// Vertices need not be cloud points (for people tuning the loss by hand).
+pub fn loss(points: &[Point], vertices: &[Point]) -> Result<LossParts, LossError> {
+    check(vertices)?;
+    let n = vertices.len() - 1;
+    let mut edges = heapless::Vec::<Edge, MAX_VERTICES>::new();
+    for j in 0..n {
+        let _ = edges.push(Edge::new(&vertices[0], &vertices[j + 1]));
+    }
+    let mut accs = [Acc::default(); 2 * MAX_VERTICES];
+    for p in points {
+        let (mut dv2, mut iv) = (f32::INFINITY, 0);
+        for (i, v) in vertices.iter().enumerate() {
+            let d = d2(p, v);
+            if d < dv2 {
+                (dv2, iv) = (d, i);
+            }
+        }
+        let (mut de2, mut je) = (f32::INFINITY, 0);
+        for (j, e) in edges.iter().enumerate() {
+            let d = e.dist2_inside(p);
+            if d < de2 {
+                (de2, je) = (d, j);
+            }
+        }
+        assign(&mut accs, n, dv2, iv, de2, je);
+    }
+    let (ea, el) = eta(vertices);
+    let (total, ls, lv, le) = combine(&accs, n, points.len(), (ea, el));
+    Ok(LossParts {
+        total,
+        ls,
+        lv,
+        le,
+        eta: ea + el,
+        eta_angle: ea,
+        eta_length: el,
+        points: points.len(),
+        vertex_sets: (0..=n).map(|i| accs[i].n as usize).collect(),
+        edge_sets: (0..n).map(|j| accs[n + 1 + j].n as usize).collect(),
+    })
+}
+
+/// The per-point owner of a vertex set: `0..=n` a vertex, `n + 1 + j` edge j. Same rule as
+/// [`loss`]; used by the refinement and by pictures of the fitted graph.
+pub fn owners(points: &[Point], vertices: &[Point], out: &mut Vec<u8>) {
+    let n = vertices.len() - 1;
+    let edges: heapless::Vec<Edge, MAX_VERTICES> = (0..n)
+        .map(|j| Edge::new(&vertices[0], &vertices[j + 1]))
+        .collect();
+    out.clear();
+    for p in points {
+        let (mut dv2, mut iv) = (f32::INFINITY, 0);
+        for (i, v) in vertices.iter().enumerate() {
+            let d = d2(p, v);
+            if d < dv2 {
+                (dv2, iv) = (d, i);
+            }
+        }
+        let (mut de2, mut je) = (f32::INFINITY, 0);
+        for (j, e) in edges.iter().enumerate() {
+            let d = e.dist2_inside(p);
+            if d < de2 {
+                (de2, je) = (d, j);
+            }
+        }
+        let edge_wins = de2.is_finite() && de2.sqrt() < dv2.sqrt() - TIE_TOLERANCE;
+        out.push(if edge_wins {
+            (n + 1 + je) as u8
+        } else {
+            iv as u8
+        });
+    }
+}
+
+/// The search's incremental loss: evaluates candidate positions for one query vertex while
+/// the others stay put. Buffers are reused across calls.
+#[derive(Debug, Default, Clone)]
+pub struct LossEvaluator {
+    q: usize,
+    n: usize,
+    /// Per point: squared distance and index of the nearest vertex other than v_q.
+    other_v: Vec<(f32, u8)>,
+    /// Per point: squared distance and index of the nearest edge that does not move.
+    other_e: Vec<(f32, u8)>,
+    fixed: heapless::Vec<Point, MAX_VERTICES>,
+}
+
+impl LossEvaluator {
+    /// An evaluator with empty buffers.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Caches what does not change while `vertices[q]` moves. `vertices` must be valid
+    /// (3..=8 finite points).
+    pub fn prepare(&mut self, points: &[Point], vertices: &[Point], q: usize) {
+        let n = vertices.len() - 1;
+        self.q = q;
+        self.n = n;
+        self.fixed.clear();
+        self.fixed.extend(vertices.iter().copied());
+        let edges: heapless::Vec<Edge, MAX_VERTICES> = (0..n)
+            .map(|j| Edge::new(&vertices[0], &vertices[j + 1]))
+            .collect();
+        self.other_v.clear();
+        self.other_e.clear();
+        for p in points {
+            let (mut dv2, mut iv) = (f32::INFINITY, 0u8);
+            for (i, v) in vertices.iter().enumerate() {
+                if i == q {
+                    continue;
+                }
+                let d = d2(p, v);
+                if d < dv2 {
+                    (dv2, iv) = (d, i as u8);
+                }
+            }
+            let (mut de2, mut je) = (f32::INFINITY, 0u8);
+            if q != 0 {
+                for (j, e) in edges.iter().enumerate() {
+                    if j + 1 == q {
+                        continue;
+                    }
+                    let d = e.dist2_inside(p);
+                    if d < de2 {
+                        (de2, je) = (d, j as u8);
+                    }
+                }
+            }
+            self.other_v.push((dv2, iv));
+            self.other_e.push((de2, je));
+        }
+    }
+
+    /// The total loss with v_q moved to `cand` (the prepared `q` and vertex set).
+    pub fn eval(&self, points: &[Point], cand: Point) -> f64 {
+        let (q, n) = (self.q, self.n);
+        let mut verts = self.fixed.clone();
+        verts[q] = cand;
+        let mut accs = [Acc::default(); 2 * MAX_VERTICES];
+        if q == 0 {
+            let edges: heapless::Vec<Edge, MAX_VERTICES> =
+                (0..n).map(|j| Edge::new(&cand, &verts[j + 1])).collect();
+            for (i, p) in points.iter().enumerate() {
+                let (mut dv2, mut iv) = self.other_v[i];
+                let d = d2(p, &cand);
+                // v0 has the lowest index, so it wins exact ties.
+                if d <= dv2 {
+                    (dv2, iv) = (d, 0);
+                }
+                let (mut de2, mut je) = (f32::INFINITY, 0);
+                for (j, e) in edges.iter().enumerate() {
+                    let d = e.dist2_inside(p);
+                    if d < de2 {
+                        (de2, je) = (d, j);
+                    }
+                }
+                assign(&mut accs, n, dv2, iv as usize, de2, je);
+            }
+        } else {
+            let edge = Edge::new(&verts[0], &cand);
+            let jq = q - 1;
+            for (i, p) in points.iter().enumerate() {
+                let (mut dv2, mut iv) = self.other_v[i];
+                let d = d2(p, &cand);
+                if d < dv2 || (d == dv2 && q < iv as usize) {
+                    (dv2, iv) = (d, q as u8);
+                }
+                let (mut de2, mut je) = self.other_e[i];
+                let d = edge.dist2_inside(p);
+                if d < de2 || (d == de2 && d.is_finite() && jq < je as usize) {
+                    (de2, je) = (d, jq as u8);
+                }
+                assign(&mut accs, n, dv2, iv as usize, de2, je as usize);
+            }
+        }
+        combine(&accs, n, points.len(), eta(&verts)).0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const EPS: f64 = 1e-5;
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < EPS * (1.0 + b.abs())
+    }
+
+    /// A hand-computed BL1 graph: v0 at the origin, v1 stem down 10 mm, v2 and v3 at +-45
+    /// degrees upwards (an obtuse pair: 90 degrees apart, both obtuse to the stem).
+    fn graph() -> Vec<Point> {
+        vec![
+            [0.0, 0.0, 0.0],
+            [0.0, -0.01, 0.0],
+            [0.01, 0.01, 0.0],
+            [-0.01, 0.01, 0.0],
+        ]
+    }
+
+    #[test]
+    fn hand_computed_terms() {
+        // Points: one on v0 (d = 0), one 1 mm off v0 diagonally-below (nearest v0, foot outside
+        // every edge interior... see below), two beside the stem edge (1 and 3 mm off it), one
+        // on v2 exactly, one 2 mm beyond v1 on the stem line (foot past the end: v1's).
+        let pts: Vec<Point> = vec![
+            [0.0, 0.0, 0.0],      // v0, d=0
+            [0.0, 0.0, 0.001],    // above v0 in z: feet t=0 on all edges -> v0, d=1mm
+            [0.001, -0.005, 0.0], // stem edge, d=1mm (vertex dist ~5.1mm)
+            [0.003, -0.004, 0.0], // stem edge, d=3mm (v0 dist 5mm, v1 dist ~6.7mm)
+            [0.01, 0.01, 0.0],    // on v2, d=0
+            [0.0, -0.012, 0.0],   // beyond v1: v1's, d=2mm
+        ];
+        let l = loss(&pts, &graph()).unwrap();
+        let z = 6.0;
+        // v0 set {0, 1mm}: mu = 0.5mm, sigma = 0.5mm.
+        assert!(close(l.ls, 0.001), "{l:?}");
+        // v1 set {2mm}: mu 2mm sigma 0, lambda = 1/6; v2 set {0}: 0; v3 empty.
+        assert!(close(l.lv, 1.0 / z * 0.002), "{l:?}");
+        // stem edge {1mm, 3mm}: mu 2mm, sigma 1mm, lambda = (1 + 2/6)^2.
+        assert!(close(l.le, (1.0 + 2.0 / z).powi(2) * 0.003), "{l:?}");
+        assert_eq!(l.vertex_sets.as_slice(), &[2, 1, 1, 0]);
+        assert_eq!(l.edge_sets.as_slice(), &[2, 0, 0]);
+        // Angles: stem-v2 135, stem-v3 135, v2-v3 90: no acute angle -> 0.01; lengths
+        // 10, 14.1, 14.1 mm -> ratio 0.8 -> 0.
+        assert_eq!((l.eta_angle, l.eta_length), (0.01, 0.0));
+        assert!(close(l.total, 1.01 * (l.ls + l.lv + l.le)));
+    }
+
+    #[test]
+    fn eta_cases() {
+        let o = [0.0, 0.0, 0.0];
+        // One acute of three (1/3 < 0.35) -> 0.01: v2, v3 60 degrees apart, both obtuse to stem.
+        let a60 = 30f32.to_radians();
+        let g = [
+            o,
+            [0.0, -0.01, 0.0],
+            [a60.sin() * 0.01, a60.cos() * 0.01, 0.0],
+            [-a60.sin() * 0.01, a60.cos() * 0.01, 0.0],
+        ];
+        assert_eq!(eta(&g), (0.01, 0.0));
+        // Two acute of three (>= 0.35, < 0.7) -> 0.1: v3 acute to both stem and v2.
+        let g = [o, [0.0, -0.01, 0.0], [0.01, 0.0, 0.0], [0.01, -0.01, 0.001]];
+        assert_eq!(eta(&g).0, 0.1);
+        // All acute -> 5.
+        let g = [o, [0.01, 0.0, 0.0], [0.01, 0.002, 0.0], [0.01, 0.0, 0.003]];
+        assert_eq!(eta(&g).0, 5.0);
+        // Smallest angle under 10 degrees -> 5, even with few acute angles.
+        let g = [o, [0.0, -0.01, 0.0], [0.01, 0.0, 0.0], [0.01, 0.001, 0.0]];
+        assert_eq!(eta(&g).0, 5.0);
+        // Shortest edge at or under 0.2 of the mean -> eta_length 5.
+        let g = [
+            o,
+            [0.0, -0.02, 0.0],
+            [0.02, 0.01, 0.0],
+            [-0.001, 0.0005, 0.0],
+        ];
+        assert_eq!(eta(&g).1, 5.0);
+        // Zero-length edge: both worst.
+        let g = [o, o, [0.01, 0.0, 0.0], [0.0, 0.01, 0.0]];
+        assert_eq!(eta(&g), (5.0, 5.0));
+    }
+
+    #[test]
+    fn tie_tolerance_gives_the_point_under_a_vertex_to_the_vertex() {
+        // A point exactly on v1, and v1 the end of the stem edge: the vertex owns it.
+        let g = graph();
+        let l = loss(&[g[1]], &g).unwrap();
+        assert_eq!(l.vertex_sets[1], 1);
+        // A point 1e-7 m nearer to the stem edge than to v0... never beats by 1e-6: v0 wins.
+        let p = [0.0, -0.0000004, 0.0000001];
+        let l = loss(&[p], &g).unwrap();
+        assert_eq!(l.vertex_sets[0], 1, "{l:?}");
+    }
+
+    #[test]
+    fn bad_vertex_sets() {
+        assert_eq!(
+            loss(&[], &graph()[..2]).unwrap_err(),
+            LossError::VertexCount(2)
+        );
+        let mut g = graph();
+        g[2][1] = f32::NAN;
+        assert_eq!(loss(&[], &g).unwrap_err(), LossError::NonFiniteVertex(2));
+        assert_eq!(loss(&[], &graph()).unwrap().total, 0.0);
+    }
+
+    #[test]
+    fn fast_evaluator_equals_full_loss() {
+        let mut pts = Vec::new();
+        for i in 0..400 {
+            let t = i as f32 * 0.618;
+            pts.push([
+                (t * 1.3).sin() * 0.02,
+                (t * 0.7).cos() * 0.03,
+                0.3 + (t * 2.1).sin() * 0.004,
+            ]);
+        }
+        for n in [2usize, 3, 4, 7] {
+            let mut verts: Vec<Point> = (0..=n).map(|i| pts[i * 37 % pts.len()]).collect();
+            let mut ev = LossEvaluator::new();
+            for q in 0..=n {
+                ev.prepare(&pts, &verts, q);
+                for c in [5usize, 77, 150, 301, i_of(&pts, &verts[q])] {
+                    let mut vs = verts.clone();
+                    vs[q] = pts[c];
+                    let full = loss(&pts, &vs).unwrap().total;
+                    let fast = ev.eval(&pts, pts[c]);
+                    assert_eq!(full.to_bits(), fast.to_bits(), "n={n} q={q} c={c}");
+                }
+                verts[q] = pts[(q * 91 + 13) % pts.len()];
+            }
+        }
+    }
+
+    fn i_of(pts: &[Point], p: &Point) -> usize {
+        pts.iter().position(|x| x == p).unwrap()
+    }
+}

@@ -1,0 +1,330 @@
+//! Pose estimation of one bud from its cloud: the voxel filter and cap, then OPVSM (or the
+//! PCA baseline), then an optional refinement, then the frame and picking point.
+//!
+//! Pure: plain data in, plain data out. The only clock read is the deadline check of the
+//! anytime search.
+
+pub mod frame;
+pub mod init;
+pub mod loss;
+pub mod pca;
+pub mod refine;
+pub mod search;
+
+use std::time::{Duration, Instant};
+
+use nalgebra::Vector3;
+
+pub use frame::{Deviation, Pose};
+pub use loss::{LossParts, MAX_VERTICES, loss};
+pub use search::{SearchLimits, Searcher, Stop};
+
+use crate::cloud::{Point, VoxelFilter, VoxelOutcome, first_non_finite, voxel};
+
+/// Which estimator to run.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// The Optimal Pose-Vertices Search.
+    Opvsm,
+    /// Principal axis of the cloud (baseline).
+    Pca,
+}
+
+/// Parameters of [`PoseEstimator::estimate`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseParams {
+    /// Estimator.
+    pub method: Method,
+    /// Graph size n: vertices v0..vn (BL1 = 3, BL2 = 4).
+    pub n: usize,
+    /// Neighbours tried per query vertex.
+    pub k: usize,
+    /// Iteration limit T over all restarts.
+    pub max_iterations: usize,
+    /// Time budget of voxel filter + search; the best result so far is returned at it.
+    pub budget: Duration,
+    /// Voxel grid, metres (x, y, z).
+    pub voxel_cell: [f32; 3],
+    /// Most points handed to the search.
+    pub max_points: usize,
+    /// Initial vertex sets.
+    pub init: init::Init,
+    /// Refinement after the search.
+    pub refine: refine::Refine,
+    /// Distance of the picking point below the origin along the stem, metres.
+    pub picking_distance: f64,
+    /// World-up in the camera frame (unit, or zero for none): a prior that tells the stem
+    /// (below the bifurcation) from the bud and leaf. See [`refine::stem_first`].
+    pub up: [f64; 3],
+}
+
+impl Default for PoseParams {
+    fn default() -> Self {
+        Self {
+            method: Method::Opvsm,
+            n: 3,
+            k: 12,
+            max_iterations: 20_000,
+            budget: Duration::from_millis(50),
+            voxel_cell: voxel::PAPER_CELL,
+            max_points: voxel::PAPER_CAP,
+            init: init::Init::Geodesic,
+            refine: refine::Refine::Off,
+            picking_distance: 0.005,
+            up: [0.0, -1.0, 0.0],
+        }
+    }
+}
+
+/// A cloud no pose can be estimated from.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EstimateError {
+    /// The cloud has no point.
+    #[error("the cloud is empty")]
+    Empty,
+    /// Fewer points than the graph has vertices.
+    #[error(
+        "the cloud has {points} distinct points; a graph of {need} vertices needs at least that many"
+    )]
+    TooFewPoints {
+        /// Points (after the voxel filter when that is what fell short).
+        points: usize,
+        /// Vertices of the graph.
+        need: usize,
+    },
+    /// A point is NaN or infinite.
+    #[error("point {index} has a NaN or infinite coordinate")]
+    NonFinite {
+        /// Index of the first such point.
+        index: usize,
+    },
+    /// All points coincide (within 0.1 mm).
+    #[error("all points coincide (spread {spread_m:.2e} m): no shape to fit")]
+    Identical {
+        /// Standard deviation along the principal axis, metres.
+        spread_m: f64,
+    },
+    /// The points lie on a line (within 0.1 mm): the bud-leaf plane is undefined.
+    #[error("the points lie on a line (spread across it {spread_m:.2e} m): no bud-leaf plane")]
+    Collinear {
+        /// Standard deviation across the principal axis, metres.
+        spread_m: f64,
+    },
+    /// Bad parameters.
+    #[error("bad pose parameters: {0}")]
+    Params(String),
+}
+
+/// Spread (metres, one standard deviation) under which a cloud is degenerate.
+const DEGENERATE_SPREAD_M: f64 = 1e-4;
+
+/// One pose estimate and how it was reached.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    /// Points given.
+    pub points_in: usize,
+    /// Points handed to the search (after the voxel filter and cap).
+    pub points_used: usize,
+    /// What the voxel filter did.
+    pub voxel: VoxelOutcome,
+    /// The searched vertices v0..vn (cloud points); empty for the PCA baseline.
+    pub vertices: heapless::Vec<Point, MAX_VERTICES>,
+    /// The pose (after refinement when on).
+    pub pose: Pose,
+    /// The picking point, metres, camera frame.
+    pub picking_point: Vector3<f64>,
+    /// The paper's loss of `vertices` on the used cloud (None for PCA).
+    pub loss: Option<f64>,
+    /// Loss evaluations over all restarts.
+    pub iterations: usize,
+    /// Searches run (1 + restarts).
+    pub searches: usize,
+    /// Why the search stopped (None for PCA).
+    pub stop: Option<Stop>,
+    /// True when the time budget or the iteration limit cut the search short.
+    pub truncated: bool,
+    /// Time of voxel filter + search + refinement.
+    pub elapsed: Duration,
+}
+
+/// The estimator, with every buffer reused across clouds.
+#[derive(Debug, Default, Clone)]
+pub struct PoseEstimator {
+    voxel: VoxelFilter,
+    cloud: Vec<Point>,
+    searcher: Searcher,
+    owners: Vec<u8>,
+    scratch: Vec<Point>,
+}
+
+impl PoseParams {
+    /// Checks every field; the error names each bad one.
+    pub fn validate(&self) -> Result<(), String> {
+        let mut bad = Vec::new();
+        if !(loss::MIN_VERTICES..=MAX_VERTICES).contains(&(self.n + 1)) {
+            bad.push(format!("n = {} (must be 2..={})", self.n, MAX_VERTICES - 1));
+        }
+        if self.k == 0 {
+            bad.push("k = 0 (must be >= 1)".into());
+        }
+        if self.max_iterations == 0 {
+            bad.push("max_iterations = 0 (must be >= 1)".into());
+        }
+        if !self.voxel_cell.iter().all(|c| c.is_finite() && *c > 0.0) {
+            bad.push(format!(
+                "voxel_cell = {:?} (each must be > 0)",
+                self.voxel_cell
+            ));
+        }
+        if self.max_points < self.n + 1 {
+            bad.push(format!(
+                "max_points = {} (must be >= n + 1)",
+                self.max_points
+            ));
+        }
+        if !self.up.iter().all(|c| c.is_finite()) {
+            bad.push(format!("up = {:?} (must be finite)", self.up));
+        }
+        if !(self.picking_distance.is_finite() && self.picking_distance >= 0.0) {
+            bad.push(format!(
+                "picking_distance = {} (must be >= 0)",
+                self.picking_distance
+            ));
+        }
+        if bad.is_empty() {
+            Ok(())
+        } else {
+            Err(bad.join("; "))
+        }
+    }
+}
+
+impl PoseEstimator {
+    /// An estimator with empty buffers.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The cloud handed to the last search (after voxel filter and cap).
+    pub fn used_cloud(&self) -> &[Point] {
+        &self.cloud
+    }
+
+    /// Estimates the pose of the bud in `points`.
+    pub fn estimate(
+        &mut self,
+        points: &[Point],
+        params: &PoseParams,
+    ) -> Result<Estimate, EstimateError> {
+        let start = Instant::now();
+        params.validate().map_err(EstimateError::Params)?;
+        let deadline = start + params.budget;
+        let need = params.n + 1;
+        if points.is_empty() {
+            return Err(EstimateError::Empty);
+        }
+        if let Some(index) = first_non_finite(points) {
+            return Err(EstimateError::NonFinite { index });
+        }
+        if points.len() < need {
+            return Err(EstimateError::TooFewPoints {
+                points: points.len(),
+                need,
+            });
+        }
+        let voxel = self.voxel.filter_capped(
+            points,
+            params.voxel_cell,
+            params.max_points,
+            &mut self.cloud,
+        );
+        if self.cloud.len() < need {
+            return Err(EstimateError::TooFewPoints {
+                points: self.cloud.len(),
+                need,
+            });
+        }
+        let axes = pca::principal_axes(&self.cloud);
+        let spread = |i: usize| axes.variances[i].sqrt();
+        if spread(0) < DEGENERATE_SPREAD_M {
+            return Err(EstimateError::Identical {
+                spread_m: spread(0),
+            });
+        }
+        if spread(1) < DEGENERATE_SPREAD_M {
+            return Err(EstimateError::Collinear {
+                spread_m: spread(1),
+            });
+        }
+        let cloud = &self.cloud;
+        let mut est = Estimate {
+            points_in: points.len(),
+            points_used: cloud.len(),
+            voxel,
+            vertices: heapless::Vec::new(),
+            pose: Pose::from_axes(axes.centroid, axes.axes[0], axes.axes[2]).expect("unit axis"),
+            picking_point: Vector3::zeros(),
+            loss: None,
+            iterations: 0,
+            searches: 0,
+            stop: None,
+            truncated: false,
+            elapsed: Duration::ZERO,
+        };
+        match params.method {
+            Method::Pca => {
+                if let Some(p) = pca::pca_pose(cloud) {
+                    est.pose = p;
+                }
+            }
+            Method::Opvsm => {
+                let limits = SearchLimits {
+                    k: params.k,
+                    max_iterations: params.max_iterations,
+                    deadline: Some(deadline),
+                };
+                let starts = init::initial_sets(cloud, &axes, params.n, params.init);
+                let mut best: Option<search::SearchOutcome> = None;
+                let mut stop = Stop::Converged;
+                for s in &starts {
+                    let o = self.searcher.search(cloud, s, &limits, est.iterations);
+                    est.iterations += o.iterations;
+                    est.searches += 1;
+                    if o.stop != Stop::Converged {
+                        stop = o.stop;
+                    }
+                    let cut = o.stop != Stop::Converged;
+                    if best.as_ref().is_none_or(|b| o.loss < b.loss) {
+                        best = Some(o);
+                    }
+                    if cut {
+                        break;
+                    }
+                }
+                let best = best.expect("at least one initial set");
+                est.vertices = best.vertices.iter().map(|&i| cloud[i as usize]).collect();
+                if params.init != init::Init::Paper {
+                    refine::stem_first(cloud, &mut est.vertices, params.up, &mut self.owners);
+                }
+                est.loss = Some(best.loss);
+                est.stop = Some(stop);
+                est.truncated = stop != Stop::Converged;
+                let paper = Pose::from_vertices(&est.vertices).unwrap_or(est.pose);
+                est.pose = refine::refine(
+                    cloud,
+                    &est.vertices,
+                    paper,
+                    params.refine,
+                    &mut self.owners,
+                    &mut self.scratch,
+                );
+            }
+        }
+        est.picking_point = est.pose.picking_point(params.picking_distance);
+        est.elapsed = start.elapsed();
+        Ok(est)
+    }
+}

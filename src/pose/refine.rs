@@ -1,0 +1,144 @@
+//! Refinement of the searched pose (beyond the paper; `shared/specs/opvsm.md`).
+//!
+//! The paper's Z = unit(v0 - v1) rests on two surface points a short stem apart, so a
+//! millimetre of noise tilts it by degrees. [`Refine::Stem`] fits a line to the points the
+//! stem owns (vertex v1 and edge e0, as the loss assigns them) and takes its direction as Z,
+//! and moves the origin onto that line. The searched vertices are not changed, so the
+//! paper's loss of the result stays what `teabud loss` reports.
+//!
+//! Measured on the synthetic clouds (`teabud eval-pose`), the line fit does **not** help
+//! (a 1-3 mm stem under 1-4 mm of depth noise gives a worse direction than the chord v0-v1),
+//! so the default is [`Refine::Off`]; the options stay for measurement on real clouds.
+
+use nalgebra::Vector3;
+
+use super::frame::Pose;
+use super::loss::owners;
+use super::pca::principal_axes;
+use crate::cloud::Point;
+
+/// Refinement after the search.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Refine {
+    /// The paper's frame from the searched vertices, unchanged.
+    Off,
+    /// Z from a line fitted to the stem's points; origin unchanged.
+    StemAxis,
+    /// Z from the stem line and the origin projected onto it.
+    Stem,
+}
+
+/// Stem points nearer v0 than this share of the stem edge are left out of the line fit:
+/// around the bifurcation the stem's points mix with the bud's and the leaf's.
+const STEM_TRIM: f64 = 0.3;
+/// Least stem points for a line fit.
+const MIN_STEM_POINTS: usize = 5;
+/// The stem's points must be this much longer than wide (variance ratio) to define a line.
+const MIN_ELONGATION: f64 = 4.0;
+/// Largest tilt (degrees) the fit may apply to the searched Z; more means the fit is wrong.
+const MAX_TILT_DEG: f64 = 45.0;
+
+/// Applies `mode` to the paper's pose of `vertices` on `cloud`.
+pub fn refine(
+    cloud: &[Point],
+    vertices: &[Point],
+    paper: Pose,
+    mode: Refine,
+    owner_buf: &mut Vec<u8>,
+    stem_buf: &mut Vec<Point>,
+) -> Pose {
+    if mode == Refine::Off {
+        return paper;
+    }
+    let n = vertices.len() - 1;
+    owners(cloud, vertices, owner_buf);
+    stem_buf.clear();
+    let (v0, v1) = (vec3(&vertices[0]), vec3(&vertices[1]));
+    let stem = v1 - v0;
+    stem_buf.extend(
+        cloud
+            .iter()
+            .zip(owner_buf.iter())
+            .filter(|(p, o)| {
+                **o as usize == 1
+                    || (**o as usize == n + 1
+                        && (vec3(p) - v0).dot(&stem) >= STEM_TRIM * stem.norm_squared())
+            })
+            .map(|(p, _)| *p),
+    );
+    if stem_buf.len() < MIN_STEM_POINTS {
+        return paper;
+    }
+    let a = principal_axes(stem_buf);
+    if a.variances[0] < MIN_ELONGATION * a.variances[1] {
+        return paper;
+    }
+    let mut d = a.axes[0];
+    if d.dot(&paper.z()) < 0.0 {
+        d = -d;
+    }
+    if d.dot(&paper.z()).clamp(-1.0, 1.0).acos().to_degrees() > MAX_TILT_DEG {
+        return paper;
+    }
+    let origin = match mode {
+        Refine::Stem => a.centroid + d * (paper.origin - a.centroid).dot(&d),
+        _ => paper.origin,
+    };
+    Pose::from_axes(origin, d, paper.x()).unwrap_or(paper)
+}
+
+/// Least points an arm's edge must own to be judged.
+const MIN_ARM_POINTS: usize = 3;
+/// Offset of the up prior: an arm pointing straight down scores `UP_PRIOR_OFFSET - 1`, one
+/// pointing straight up `UP_PRIOR_OFFSET + 1` (an 11x spread).
+const UP_PRIOR_OFFSET: f64 = 1.2;
+
+/// Reorders `vertices` (v0..vn) so that v1 is the stem, and returns the arm chosen (0 when
+/// the search's v1 was kept).
+///
+/// The loss is symmetric in v1..vn, so the search alone cannot tell the stem from the bud and
+/// the leaves. Two cues decide: the stem is the thinnest arm, so its edge owns the fewest
+/// points per millimetre of length (a 1-3 mm stem against a 4-7 mm bud and a 10-20 mm leaf
+/// blade); and shoots grow upwards, so the stem leaves v0 downwards. `up` is world-up in the
+/// camera frame (from the hand-eye calibration; image-up `[0, -1, 0]` when unknown); a zero
+/// `up` leaves thinness alone to decide. Score per arm: points per metre x
+/// (1.2 + cos(angle to up)); the lowest is the stem.
+pub fn stem_first(
+    cloud: &[Point],
+    vertices: &mut [Point],
+    up: [f64; 3],
+    owner_buf: &mut Vec<u8>,
+) -> usize {
+    let n = vertices.len() - 1;
+    owners(cloud, vertices, owner_buf);
+    let mut cnt = [0usize; super::loss::MAX_VERTICES];
+    for &o in owner_buf.iter() {
+        if o as usize > n {
+            cnt[o as usize - n - 1] += 1;
+        }
+    }
+    let up = Vector3::from(up);
+    let up = if up.norm() > 0.0 { up.normalize() } else { up };
+    let v0 = vec3(&vertices[0]);
+    let mut best = (f64::INFINITY, 0usize);
+    for j in 0..n {
+        let arm = vec3(&vertices[j + 1]) - v0;
+        let len = arm.norm();
+        if cnt[j] < MIN_ARM_POINTS || len <= 0.0 {
+            continue;
+        }
+        let score = cnt[j] as f64 / len * (UP_PRIOR_OFFSET + arm.dot(&up) / len);
+        if score < best.0 {
+            best = (score, j);
+        }
+    }
+    vertices.swap(1, best.1 + 1);
+    best.1
+}
+
+fn vec3(v: &Point) -> Vector3<f64> {
+    Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)
+}

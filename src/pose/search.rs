@@ -1,0 +1,150 @@
+//! The Optimal Pose-Vertices Search (paper section 2.2.3), as an anytime search.
+//!
+//! One *iteration* is one evaluation of the loss for one candidate vertex set (the count of
+//! the paper's Table 5). For the query vertex v_q the search takes its k nearest cloud points
+//! (near to far, not itself, not another vertex) and tries each in turn as the new v_q,
+//! keeping it when the loss drops; then it moves on, cycling v0, v1, .., vn. It stops when a
+//! whole cycle improves nothing, at T iterations, or at the deadline; the best set so far is
+//! always what it returns.
+
+use std::time::Instant;
+
+use super::loss::{LossEvaluator, MAX_VERTICES, loss};
+use crate::cloud::{Point, dist2};
+
+/// Vertex indices into the searched cloud, v0..vn.
+pub type VertexIndices = heapless::Vec<u32, MAX_VERTICES>;
+
+/// Why a search stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stop {
+    /// A whole cycle over the vertices improved nothing: a local optimum.
+    Converged,
+    /// The iteration limit T was reached.
+    Iterations,
+    /// The time budget ran out.
+    Budget,
+}
+
+/// Limits of one search.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SearchLimits {
+    /// Neighbours tried per query vertex.
+    pub k: usize,
+    /// Most loss evaluations (T).
+    pub max_iterations: usize,
+    /// Return the best so far once this instant has passed.
+    pub deadline: Option<Instant>,
+}
+
+/// The outcome of one search.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SearchOutcome {
+    /// The best vertex set found, as indices into the cloud.
+    pub vertices: VertexIndices,
+    /// Its loss.
+    pub loss: f64,
+    /// Loss evaluations done, the initial one included.
+    pub iterations: usize,
+    /// Full cycles over the vertices.
+    pub cycles: usize,
+    /// Why it stopped.
+    pub stop: Stop,
+}
+
+/// The search, with buffers reused across calls.
+#[derive(Debug, Default, Clone)]
+pub struct Searcher {
+    eval: LossEvaluator,
+    neighbours: Vec<(f32, u32)>,
+    verts: heapless::Vec<Point, MAX_VERTICES>,
+}
+
+impl Searcher {
+    /// A searcher with empty buffers.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Runs OPVSM from `init` (distinct indices into `points`, 3..=8 of them).
+    ///
+    /// `iterations_used` is added to the iteration count before the limit is checked, so
+    /// restarts share one T.
+    pub fn search(
+        &mut self,
+        points: &[Point],
+        init: &[u32],
+        limits: &SearchLimits,
+        iterations_used: usize,
+    ) -> SearchOutcome {
+        let n = init.len() - 1;
+        let mut idx: VertexIndices = init.iter().copied().collect();
+        self.verts.clear();
+        self.verts.extend(init.iter().map(|&i| points[i as usize]));
+        let mut best = loss(points, &self.verts)
+            .map(|l| l.total)
+            .unwrap_or(f64::INFINITY);
+        let mut iterations = 1usize;
+        let mut cycles = 0usize;
+        let k = limits.k.max(1);
+        let stop = 'outer: loop {
+            let mut improved = false;
+            for q in 0..=n {
+                if limits.deadline.is_some_and(|d| Instant::now() >= d) {
+                    break 'outer Stop::Budget;
+                }
+                self.nearest(points, &idx, q, k);
+                if self.neighbours.is_empty() {
+                    continue;
+                }
+                self.eval.prepare(points, &self.verts, q);
+                for c in 0..self.neighbours.len() {
+                    if iterations_used + iterations >= limits.max_iterations {
+                        break 'outer Stop::Iterations;
+                    }
+                    let cand = self.neighbours[c].1;
+                    let l = self.eval.eval(points, points[cand as usize]);
+                    iterations += 1;
+                    if l < best {
+                        best = l;
+                        idx[q] = cand;
+                        self.verts[q] = points[cand as usize];
+                        improved = true;
+                    }
+                }
+            }
+            cycles += 1;
+            if !improved {
+                break Stop::Converged;
+            }
+        };
+        SearchOutcome {
+            vertices: idx,
+            loss: best,
+            iterations,
+            cycles,
+            stop,
+        }
+    }
+
+    /// The k points nearest v_q, near to far, excluding the vertices themselves. Ties are
+    /// broken by index, so the order is a function of the cloud alone.
+    fn nearest(&mut self, points: &[Point], idx: &[u32], q: usize, k: usize) {
+        let c = points[idx[q] as usize];
+        self.neighbours.clear();
+        self.neighbours.extend(
+            points
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| !idx.contains(&(*i as u32)))
+                .map(|(i, p)| (dist2(p, &c), i as u32)),
+        );
+        let cmp = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        if self.neighbours.len() > k {
+            self.neighbours.select_nth_unstable_by(k - 1, cmp);
+            self.neighbours.truncate(k);
+        }
+        self.neighbours.sort_unstable_by(cmp);
+    }
+}

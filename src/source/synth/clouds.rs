@@ -1,0 +1,228 @@
+//! Synthetic BL1 clouds as a depth camera sees them, with ground-truth vertices.
+//!
+//! A random [`Shoot`] is placed 0.2-0.5 m in front of a D435-like camera (depth aligned to
+//! the 1280 x 720 colour stream, fx = fy = 910 px), tilted up to 25 degrees and seen from 0 to
+//! 60 degrees above, at any azimuth. Its surfaces are splatted into a z-buffer, so only the
+//! visible surface is measured, one point per pixel. Then, as a D4xx does:
+//! - depth noise: Gaussian along the ray with sigma = `noise_mm` * (z / 0.35 m)^2 (stereo
+//!   error grows with the square of the distance; `noise_mm` is its value at 0.35 m);
+//! - 1 mm quantisation (the default depth unit);
+//! - dropouts: 2 % of pixels at random, 25 % more at silhouette edges, 10 % more on the thin
+//!   stem;
+//! - flying pixels: 10 % of the edge pixels pushed 3-30 mm back (mixed foreground/background).
+//!
+//! Clouds hold 400 to 10 000 points (median about 2 000): a small shoot at 0.5 m covers only a
+//! few hundred pixels.
+//!
+//! Ground truth is v0 (bifurcation, on the stem axis), v1 (stem end, on the axis), v2 (bud
+//! tip), v3 (leaf tip), in metres in the camera frame.
+
+use nalgebra::{Rotation3, Unit, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use super::shoot::{Part, Shoot};
+use crate::cloud::Point;
+
+/// Camera and noise settings of the generator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CloudSynthParams {
+    /// Depth noise (one sigma) at 0.35 m, millimetres.
+    pub noise_mm: f64,
+    /// Nearest and farthest bud distance, metres.
+    pub distance_m: (f64, f64),
+    /// Focal length, pixels.
+    pub focal_px: f64,
+    /// Image size, pixels.
+    pub size: (u32, u32),
+    /// Depth unit, metres (quantisation step).
+    pub depth_unit_m: f64,
+}
+
+impl Default for CloudSynthParams {
+    fn default() -> Self {
+        Self {
+            noise_mm: 1.0,
+            distance_m: (0.2, 0.5),
+            focal_px: 910.0,
+            size: (1280, 720),
+            depth_unit_m: 0.001,
+        }
+    }
+}
+
+/// One synthetic cloud and its truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthCloud {
+    /// Measured points, metres, camera frame, in pixel (row-major) order.
+    pub points: Vec<Point>,
+    /// True v0, v1, v2, v3, metres, camera frame.
+    pub vertices: [Point; 4],
+    /// Camera-to-bifurcation distance, metres.
+    pub distance_m: f64,
+}
+
+/// The cloud of index `index` of the set `seed`: each cloud has its own random stream, so
+/// any one can be regenerated alone.
+pub fn generate_one(seed: u64, index: u64, params: &CloudSynthParams) -> SynthCloud {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    generate(&mut rng, params)
+}
+
+/// A random cloud from `rng`.
+pub fn generate(rng: &mut impl Rng, params: &CloudSynthParams) -> SynthCloud {
+    let shoot = Shoot::random(rng);
+    let dist = rng.random_range(params.distance_m.0..params.distance_m.1);
+
+    // Shoot frame -> world (z up): spin about the growth axis, then tilt it.
+    let spin = Rotation3::from_axis_angle(
+        &Vector3::z_axis(),
+        rng.random_range(0.0..std::f64::consts::TAU),
+    );
+    let tilt_axis_angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let tilt_axis = Unit::new_normalize(Vector3::new(
+        tilt_axis_angle.cos(),
+        tilt_axis_angle.sin(),
+        0.0,
+    ));
+    let tilt = Rotation3::from_axis_angle(&tilt_axis, rng.random_range(0.0..25f64).to_radians());
+    let to_world = tilt * spin;
+    // World -> camera: looking north, pitched down by the elevation.
+    let elev: f64 = rng.random_range(0.0..60f64).to_radians();
+    let fwd = Vector3::new(0.0, elev.cos(), -elev.sin());
+    let right = Vector3::x();
+    let down = fwd.cross(&right);
+    let target = to_world * Vector3::new(0.0, 0.0, 10.0) * 1e-3;
+    let off = (rng.random_range(-0.04..0.04), rng.random_range(-0.04..0.04));
+    let cam = target - fwd * dist + right * (off.0 * dist) + down * (off.1 * dist);
+    let to_cam = |local_mm: &Vector3<f64>| -> Vector3<f64> {
+        let w = to_world * local_mm * 1e-3 - cam;
+        Vector3::new(right.dot(&w), down.dot(&w), fwd.dot(&w))
+    };
+
+    let (fx, w, h) = (params.focal_px, params.size.0 as i64, params.size.1 as i64);
+    let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+    // Samples 0.4 pixel apart at the nearest possible depth leave no pixel unhit.
+    let spacing_mm = 0.4 * (dist - 0.05).max(0.05) / fx * 1e3;
+    let mut samples = Vec::new();
+    shoot.sample(spacing_mm, &mut samples);
+
+    // Z-buffer over the bounding box of the projected samples.
+    let proj: Vec<(i64, i64, f64, Part)> = samples
+        .iter()
+        .filter_map(|(p, part)| {
+            let c = to_cam(p);
+            (c.z > 0.05).then(|| {
+                (
+                    (fx * c.x / c.z + cx).round() as i64,
+                    (fx * c.y / c.z + cy).round() as i64,
+                    c.z,
+                    *part,
+                )
+            })
+        })
+        .filter(|(u, v, _, _)| (0..w).contains(u) && (0..h).contains(v))
+        .collect();
+    let (u0, u1) = proj
+        .iter()
+        .fold((i64::MAX, i64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+    let (v0, v1) = proj
+        .iter()
+        .fold((i64::MAX, i64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+    let bw = (u1 - u0 + 1).max(0) as usize;
+    let bh = (v1 - v0 + 1).max(0) as usize;
+    let mut zbuf = vec![(f64::INFINITY, Part::Leaf); bw * bh];
+    for &(u, v, z, part) in &proj {
+        let cell = &mut zbuf[(v - v0) as usize * bw + (u - u0) as usize];
+        if z < cell.0 {
+            *cell = (z, part);
+        }
+    }
+
+    let unit = Normal::new(0.0, 1.0).expect("unit normal");
+    let at = |x: i64, y: i64| -> f64 {
+        if x < 0 || y < 0 || x >= bw as i64 || y >= bh as i64 {
+            f64::INFINITY
+        } else {
+            zbuf[y as usize * bw + x as usize].0
+        }
+    };
+    let mut points = Vec::new();
+    for y in 0..bh as i64 {
+        for x in 0..bw as i64 {
+            let (z, part) = zbuf[y as usize * bw + x as usize];
+            if !z.is_finite() {
+                continue;
+            }
+            let edge = [(1, 0), (-1, 0), (0, 1), (0, -1)].iter().any(|(dx, dy)| {
+                let zn = at(x + dx, y + dy);
+                !zn.is_finite() || (zn - z).abs() > 0.01
+            });
+            let drop =
+                0.02 + if edge { 0.25 } else { 0.0 } + if part == Part::Stem { 0.10 } else { 0.0 };
+            if rng.random::<f64>() < drop {
+                continue;
+            }
+            let mut zm = z;
+            if edge && rng.random::<f64>() < 0.10 {
+                zm += rng.random_range(0.003..0.030);
+            }
+            let sigma = params.noise_mm * 1e-3 * (z / 0.35).powi(2);
+            zm += sigma * unit.sample(rng);
+            zm = (zm / params.depth_unit_m).round() * params.depth_unit_m;
+            if zm <= 0.0 {
+                continue;
+            }
+            let (u, v) = ((x + u0) as f64, (y + v0) as f64);
+            points.push([
+                ((u - cx) / fx * zm) as f32,
+                ((v - cy) / fx * zm) as f32,
+                zm as f32,
+            ]);
+        }
+    }
+    let vertices = shoot.vertices().map(|v| {
+        let c = to_cam(&v);
+        [c.x as f32, c.y as f32, c.z as f32]
+    });
+    let v0 = &vertices[0];
+    let distance_m = ((v0[0] * v0[0] + v0[1] * v0[1] + v0[2] * v0[2]) as f64).sqrt();
+    SynthCloud {
+        points,
+        vertices,
+        distance_m,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn deterministic_sized_and_truthful() {
+        let p = CloudSynthParams::default();
+        for i in 0..20 {
+            let a = generate_one(7, i, &p);
+            assert_eq!(a, generate_one(7, i, &p));
+            assert!(
+                (1000..=12_000).contains(&a.points.len()),
+                "cloud {i}: {} points",
+                a.points.len()
+            );
+            assert!((0.15..0.6).contains(&a.distance_m), "{}", a.distance_m);
+            // The true bifurcation lies close to the measured surface (within stem radius +
+            // noise).
+            let nearest = a
+                .points
+                .iter()
+                .map(|q| crate::cloud::dist2(q, &a.vertices[0]).sqrt())
+                .fold(f32::INFINITY, f32::min);
+            assert!(
+                nearest < 0.004,
+                "cloud {i}: v0 {nearest} m from the surface"
+            );
+        }
+        assert_ne!(generate_one(7, 0, &p), generate_one(8, 0, &p));
+    }
+}

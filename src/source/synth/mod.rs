@@ -1,0 +1,4 @@
+//! Synthetic data with ground truth (no public RGB-D data of tea buds exists).
+
+pub mod clouds;
+pub mod shoot;
