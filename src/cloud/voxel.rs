@@ -5,8 +5,10 @@
 //! the camera's depth resolution is). Each occupied cell keeps **the input point nearest to
 //! the cell's centre**, not the centroid: OPVSM's vertices must stay real measured points.
 //!
-//! The grid is anchored at the cloud's minimum corner, so translating a cloud translates the
-//! result; output points are ordered by cell (x-major), so the result does not depend on the
+//! The grid is anchored half a cell below the cloud's minimum corner, so translating a cloud
+//! translates the result, and depths quantised to the depth unit (1 mm on a D4xx, the z cell
+//! by default) fall on cell centres rather than on cell boundaries, where the last bit of a
+//! coordinate would decide the cell; output points are ordered by cell (x-major), so the result does not depend on the
 //! order of the input points. Ties on the distance to the centre are broken by the
 //! coordinates themselves, for the same reason.
 //!
@@ -60,9 +62,10 @@ impl VoxelFilter {
     /// Non-finite points are skipped. `cell` must be positive and finite.
     pub fn filter(&mut self, points: &[Point], cell: [f32; 3], out: &mut Vec<Point>) {
         out.clear();
-        let Some(min) = min_corner(points) else {
+        let Some(corner) = min_corner(points) else {
             return;
         };
+        let min = [0, 1, 2].map(|a| corner[a] - 0.5 * cell[a]);
         self.scratch.clear();
         for (i, p) in points.iter().enumerate() {
             if !p.iter().all(|c| c.is_finite()) {
@@ -168,18 +171,18 @@ mod tests {
 
     #[test]
     fn keeps_point_nearest_cell_centre() {
-        // Anchor at (0,0,0) by including it; the cell [0,2mm)x[0,2mm)x[0,1mm) holds three
-        // points, the one at (1,1,0.5) mm is its centre.
+        // The minimum corner (0,0,0) is the centre of the first cell
+        // [-1,1)x[-1,1)x[-0.5,0.5) mm, which holds three points.
         let pts = vec![
+            [0.0009, 0.0009, 0.0004],
             [0.0, 0.0, 0.0],
-            [0.0011, 0.0009, 0.0005],
-            [0.0019, 0.0019, 0.0009],
-            [0.0030, 0.0, 0.0], // next cell in x
+            [0.0001, -0.0000, 0.0001],
+            [0.0012, 0.0, 0.0], // next cell in x
         ];
         let mut f = VoxelFilter::new();
         let mut out = Vec::new();
         f.filter(&pts, PAPER_CELL, &mut out);
-        assert_eq!(out, vec![[0.0011, 0.0009, 0.0005], [0.0030, 0.0, 0.0]]);
+        assert_eq!(out, vec![[0.0, 0.0, 0.0], [0.0012, 0.0, 0.0]]);
     }
 
     #[test]

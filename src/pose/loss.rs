@@ -160,7 +160,7 @@ pub fn eta(vertices: &[Point]) -> (f64, f64) {
         lens[j] = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
         edges[j] = e;
     }
-    if lens[..n].iter().any(|&l| l == 0.0) {
+    if lens[..n].contains(&0.0) {
         // A zero-length edge has no direction: the worst case of both penalties.
         return (5.0, 5.0);
     }

@@ -202,14 +202,14 @@ mod tests {
     #[test]
     fn deterministic_sized_and_truthful() {
         let p = CloudSynthParams::default();
-        for i in 0..20 {
+        let mut sizes = Vec::new();
+        for i in 0..40 {
             let a = generate_one(7, i, &p);
             assert_eq!(a, generate_one(7, i, &p));
-            assert!(
-                (1000..=12_000).contains(&a.points.len()),
-                "cloud {i}: {} points",
-                a.points.len()
-            );
+            // Small shoots at 0.5 m give a few hundred points, large ones at 0.2 m ~10 k.
+            let len = a.points.len();
+            assert!((300..=15_000).contains(&len), "cloud {i}: {len} points");
+            sizes.push(len);
             assert!((0.15..0.6).contains(&a.distance_m), "{}", a.distance_m);
             // The true bifurcation lies close to the measured surface (within stem radius +
             // noise).
@@ -223,6 +223,9 @@ mod tests {
                 "cloud {i}: v0 {nearest} m from the surface"
             );
         }
+        sizes.sort();
+        let median = sizes[sizes.len() / 2];
+        assert!((1000..=10_000).contains(&median), "median {median}");
         assert_ne!(generate_one(7, 0, &p), generate_one(8, 0, &p));
     }
 }
