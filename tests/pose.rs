@@ -14,7 +14,10 @@ fn cloud(i: u64) -> teabud::source::synth::clouds::SynthCloud {
 
 fn unbounded() -> PoseParams {
     // Correctness tests must not depend on the machine's speed.
-    PoseParams { budget: Duration::from_secs(3600), ..PoseParams::default() }
+    PoseParams {
+        budget: Duration::from_secs(3600),
+        ..PoseParams::default()
+    }
 }
 
 #[test]
@@ -28,11 +31,19 @@ fn search_never_raises_the_loss_and_vertices_are_cloud_points() {
         let init: Vec<u32> = (0..4).map(|j| (j * cl.len() / 4) as u32).collect();
         let v: Vec<Point> = init.iter().map(|&k| cl[k as usize]).collect();
         let l0 = loss(&cl, &v).unwrap().total;
-        let lim = SearchLimits { k: 12, max_iterations: 50_000, deadline: None };
+        let lim = SearchLimits {
+            k: 12,
+            max_iterations: 50_000,
+            deadline: None,
+        };
         let o = s.search(&cl, &init, &lim, 0);
         assert!(o.loss <= l0, "cloud {i}: {} > {l0}", o.loss);
         let vs: Vec<Point> = o.vertices.iter().map(|&k| cl[k as usize]).collect();
-        assert_eq!(loss(&cl, &vs).unwrap().total, o.loss, "reported loss is the loss of the set");
+        assert_eq!(
+            loss(&cl, &vs).unwrap().total,
+            o.loss,
+            "reported loss is the loss of the set"
+        );
         let mut uniq = o.vertices.to_vec();
         uniq.sort();
         uniq.dedup();
@@ -74,18 +85,36 @@ fn shuffled_and_translated_clouds_give_the_same_pose() {
             sh.swap(k, (k * 7919 + 13) % n);
         }
         let b = e.estimate(&sh, &unbounded()).unwrap();
-        assert_eq!(a.vertices, b.vertices, "cloud {i}: shuffle changed the vertices");
+        assert_eq!(
+            a.vertices, b.vertices,
+            "cloud {i}: shuffle changed the vertices"
+        );
         assert_eq!(a.pose, b.pose);
-        // Translate by an amount exact in binary (no change of the grid's relative layout).
+        // Translate. The translated f32 coordinates are rounded (a few 1e-8 m), which may flip
+        // a point across one of the refinement's thresholds: the searched vertices must be the
+        // same points, the pose the same within a fraction of the correctness bounds.
         let t = [0.125f32, -0.0625, 0.25];
-        let tr: Vec<Point> = c.points.iter().map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]]).collect();
+        let tr: Vec<Point> = c
+            .points
+            .iter()
+            .map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]])
+            .collect();
         let d = e.estimate(&tr, &unbounded()).unwrap();
-        let dev = Deviation::between(&d.pose, &{
-            let mut p = a.pose;
-            p.origin += nalgebra::Vector3::new(t[0] as f64, t[1] as f64, t[2] as f64);
-            p
-        });
-        assert!(dev.origin_m < 1e-5 && dev.z_deg < 0.01, "cloud {i}: translation moved the pose: {dev:?}");
+        for (va, vd) in a.vertices.iter().zip(&d.vertices) {
+            for k in 0..3 {
+                assert!(
+                    (va[k] + t[k] - vd[k]).abs() < 1e-6,
+                    "cloud {i}: vertex moved {va:?} -> {vd:?}"
+                );
+            }
+        }
+        let mut moved = a.pose;
+        moved.origin += nalgebra::Vector3::new(t[0] as f64, t[1] as f64, t[2] as f64);
+        let dev = Deviation::between(&d.pose, &moved);
+        assert!(
+            dev.origin_m < 1e-3 && dev.z_deg < 0.5,
+            "cloud {i}: translation moved the pose: {dev:?}"
+        );
     }
 }
 
@@ -93,12 +122,18 @@ fn shuffled_and_translated_clouds_give_the_same_pose() {
 fn budget_returns_best_so_far_marked_cut_short() {
     let c = cloud(3);
     let mut e = PoseEstimator::new();
-    let p = PoseParams { budget: Duration::ZERO, ..PoseParams::default() };
+    let p = PoseParams {
+        budget: Duration::ZERO,
+        ..PoseParams::default()
+    };
     let r = e.estimate(&c.points, &p).unwrap();
     assert!(r.truncated);
     assert_eq!(r.stop, Some(Stop::Budget));
     assert_eq!(r.vertices.len(), 4);
-    let p = PoseParams { max_iterations: 10, ..unbounded() };
+    let p = PoseParams {
+        max_iterations: 10,
+        ..unbounded()
+    };
     let r = e.estimate(&c.points, &p).unwrap();
     assert!(r.truncated && r.iterations <= 10, "{r:?}");
     assert_eq!(r.stop, Some(Stop::Iterations));
@@ -110,20 +145,42 @@ fn bad_clouds_give_clear_errors_or_answers() {
     let p = unbounded();
     assert_eq!(e.estimate(&[], &p).unwrap_err(), EstimateError::Empty);
     let three = [[0.0, 0.0, 0.3], [0.01, 0.0, 0.3], [0.0, 0.01, 0.3]];
-    assert!(matches!(e.estimate(&three, &p), Err(EstimateError::TooFewPoints { points: 3, need: 4 })));
+    assert!(matches!(
+        e.estimate(&three, &p),
+        Err(EstimateError::TooFewPoints { points: 3, need: 4 })
+    ));
     let same = vec![[0.01f32, 0.02, 0.3]; 500];
-    assert!(matches!(e.estimate(&same, &p), Err(EstimateError::TooFewPoints { points: 1, .. })));
+    assert!(matches!(
+        e.estimate(&same, &p),
+        Err(EstimateError::TooFewPoints { points: 1, .. })
+    ));
     let line: Vec<Point> = (0..500).map(|i| [0.0, i as f32 * 1e-4, 0.3]).collect();
-    assert!(matches!(e.estimate(&line, &p), Err(EstimateError::Collinear { .. })));
+    assert!(matches!(
+        e.estimate(&line, &p),
+        Err(EstimateError::Collinear { .. })
+    ));
     let mut nan = cloud(1).points;
     nan[17][1] = f32::NAN;
-    assert_eq!(e.estimate(&nan, &p).unwrap_err(), EstimateError::NonFinite { index: 17 });
+    assert_eq!(
+        e.estimate(&nan, &p).unwrap_err(),
+        EstimateError::NonFinite { index: 17 }
+    );
     nan[17][1] = f32::INFINITY;
-    assert!(e.estimate(&nan, &p).unwrap_err().to_string().contains("point 17"));
+    assert!(
+        e.estimate(&nan, &p)
+            .unwrap_err()
+            .to_string()
+            .contains("point 17")
+    );
     // 200 k points: the cap holds and an answer comes back under the default budget.
     let mut big = Vec::with_capacity(200_000);
     for i in 0..20 {
-        big.extend(cloud(i).points.iter().map(|q| [q[0] + i as f32 * 0.01, q[1], q[2]]));
+        big.extend(
+            cloud(i)
+                .points
+                .iter()
+                .map(|q| [q[0] + i as f32 * 0.01, q[1], q[2]]),
+        );
     }
     big.truncate(200_000);
     while big.len() < 200_000 {
@@ -133,15 +190,27 @@ fn bad_clouds_give_clear_errors_or_answers() {
     }
     let r = e.estimate(&big, &PoseParams::default()).unwrap();
     assert!(r.points_used <= 800 && r.points_in == 200_000);
-    let bad = PoseParams { n: 9, ..PoseParams::default() };
-    assert!(e.estimate(&cloud(0).points, &bad).unwrap_err().to_string().contains("n = 9"));
+    let bad = PoseParams {
+        n: 9,
+        ..PoseParams::default()
+    };
+    assert!(
+        e.estimate(&cloud(0).points, &bad)
+            .unwrap_err()
+            .to_string()
+            .contains("n = 9")
+    );
 }
 
 #[test]
 fn bl2_graph_size_runs() {
     let mut e = PoseEstimator::new();
     for init in [Init::Paper, Init::Axis, Init::Tips, Init::Geodesic] {
-        let p = PoseParams { n: 4, init, ..unbounded() };
+        let p = PoseParams {
+            n: 4,
+            init,
+            ..unbounded()
+        };
         let r = e.estimate(&cloud(2).points, &p).unwrap();
         assert_eq!(r.vertices.len(), 5, "{init:?}");
     }
@@ -153,8 +222,15 @@ fn bl2_graph_size_runs() {
 fn accuracy_on_synthetic_clouds_beats_baselines() {
     let mut e = PoseEstimator::new();
     let params = [
-        PoseParams { method: Method::Pca, ..unbounded() },
-        PoseParams { init: Init::Paper, ..unbounded() },
+        PoseParams {
+            method: Method::Pca,
+            ..unbounded()
+        },
+        PoseParams {
+            init: Init::Paper,
+            refine: teabud::pose::refine::Refine::Off,
+            ..unbounded()
+        },
         unbounded(),
     ];
     let mut correct = [0usize; 3];
@@ -168,6 +244,7 @@ fn accuracy_on_synthetic_clouds_beats_baselines() {
         }
     }
     let pct = correct.map(|c| 100.0 * c as f64 / n as f64);
-    assert!(pct[2] >= 45.0, "OPVSM correct {pct:?}");
-    assert!(pct[2] > pct[0] + 20.0 && pct[2] > pct[1] + 20.0, "{pct:?}");
+    eprintln!("correct % (pca, paper, shipped): {pct:?}");
+    assert!(pct[2] >= 65.0, "OPVSM correct {pct:?}");
+    assert!(pct[2] > pct[0] + 30.0 && pct[2] > pct[1] + 30.0, "{pct:?}");
 }

@@ -64,7 +64,7 @@ pub struct PoseArgs {
     #[arg(long, value_enum, default_value_t = Init::Geodesic)]
     init: Init,
     /// Refinement after the search: `off` (default) is the paper's frame.
-    #[arg(long, value_enum, default_value_t = Refine::Off)]
+    #[arg(long, value_enum, default_value_t = Refine::Junction)]
     refine: Refine,
     /// Picking point distance below the origin along the stem, millimetres.
     #[arg(long = "picking-mm", default_value_t = 5.0)]

@@ -28,21 +28,27 @@ pub enum Init {
     /// distances on a 5 mm neighbour graph, v0 the geodesic median of the tips (the junction
     /// of a star-shaped cloud).
     Geodesic,
+    /// Ours: every start above (geodesic, tips, axis both ways); the lowest final loss wins.
+    Multi,
 }
 
 /// Most initial sets one search may get.
-pub const MAX_STARTS: usize = 4;
+pub const MAX_STARTS: usize = 6;
+/// Most tips the geodesic start handles (n <= 4: BL1 and BL2); larger graphs use `Tips`.
+const GEO_TIPS: usize = 6;
 /// Fraction of the axis extent, from the stem end, where v0 starts.
 const V0_FRACTION: f64 = 0.35;
 /// Share of the axis extent, at the far end, where bud and leaf vertices start.
 const FAR_SHARE: f64 = 0.3;
 
-/// The initial sets for a cloud of at least n + 1 distinct points.
+/// The initial sets for a cloud of at least n + 1 distinct points; `up` is world-up in the
+/// camera frame (or zero), see [`Geodesic::start`].
 pub fn initial_sets(
     cloud: &[Point],
     axes: &Axes,
     n: usize,
     init: Init,
+    up: [f64; 3],
 ) -> heapless::Vec<VertexIndices, MAX_STARTS> {
     let mut out = heapless::Vec::new();
     let z = cloud.len();
@@ -58,10 +64,19 @@ pub fn initial_sets(
         Init::Tips => tips_starts(cloud, axes, n, &mut out),
         Init::Geodesic => {
             let mut g = Geodesic::default();
-            if let Some(v) = g.start(cloud, n) {
+            if let Some(v) = g.start(cloud, n, up) {
                 let _ = out.push(v);
             } else {
                 tips_starts(cloud, axes, n, &mut out);
+            }
+        }
+        Init::Multi => {
+            if let Some(v) = Geodesic::default().start(cloud, n, up) {
+                let _ = out.push(v);
+            }
+            tips_starts(cloud, axes, n, &mut out);
+            for sign in [1.0, -1.0] {
+                let _ = out.push(axis_start(cloud, axes, n, sign));
             }
         }
     }
@@ -76,7 +91,7 @@ const GRAPH_RADIUS_M: f32 = 0.005;
 pub struct Geodesic {
     offsets: Vec<u32>,
     edges: Vec<(u32, f32)>,
-    dist: Vec<[f32; MAX_STARTS]>,
+    dist: Vec<[f32; GEO_TIPS]>,
     heap: std::collections::BinaryHeap<std::cmp::Reverse<(u32, u32)>>,
 }
 
@@ -127,20 +142,25 @@ impl Geodesic {
     }
 
     /// v0 and n tips, or None when the graph is too broken to tell (then Euclidean tips).
-    pub fn start(&mut self, cloud: &[Point], n: usize) -> Option<VertexIndices> {
-        if n > MAX_STARTS || cloud.len() < n + 1 {
+    ///
+    /// Farthest-point sampling finds n + 2 extremities; the lowest along `up` is taken as the
+    /// stem's end (a short stem's end is often not among the first n extremities of a cloud
+    /// whose leaf has wide corners), the first n - 1 others in sampling order as the bud and
+    /// leaf tips. A zero `up` takes the first n extremities.
+    pub fn start(&mut self, cloud: &[Point], n: usize, up: [f64; 3]) -> Option<VertexIndices> {
+        if n + 2 > GEO_TIPS || cloud.len() < n + 3 {
             return None;
         }
         self.build(cloud);
         self.dist.clear();
-        self.dist.resize(cloud.len(), [f32::INFINITY; MAX_STARTS]);
+        self.dist.resize(cloud.len(), [f32::INFINITY; GEO_TIPS]);
         // Seed: the point with the most neighbours lies in the main component.
         let seed = (0..cloud.len())
             .max_by_key(|&i| (self.offsets[i + 1] - self.offsets[i], std::cmp::Reverse(i)))
             .unwrap_or(0) as u32;
         self.run(seed, 0);
-        let reach = |d: &[f32; MAX_STARTS], s: usize| d[s].is_finite();
-        let far = |dist: &[[f32; MAX_STARTS]], score: &dyn Fn(&[f32; MAX_STARTS]) -> f32| {
+        let reach = |d: &[f32; GEO_TIPS], s: usize| d[s].is_finite();
+        let far = |dist: &[[f32; GEO_TIPS]], score: &dyn Fn(&[f32; GEO_TIPS]) -> f32| {
             let mut best = (f32::NEG_INFINITY, u32::MAX);
             for (i, d) in dist.iter().enumerate() {
                 let s = score(d);
@@ -159,7 +179,8 @@ impl Geodesic {
         }
         let _ = tips.push(t0);
         self.run(t0, 0);
-        while tips.len() < n {
+        let want = n + 2;
+        while tips.len() < want {
             let k = tips.len();
             let t = far(&self.dist, &|d| {
                 let m = d[..k].iter().cloned().fold(f32::INFINITY, f32::min);
@@ -171,21 +192,38 @@ impl Geodesic {
             let _ = tips.push(t);
             self.run(t, k);
         }
+        // Slots of the chosen tips: the stem's first.
+        let height = |i: u32| {
+            let p = cloud[i as usize];
+            p[0] as f64 * up[0] + p[1] as f64 * up[1] + p[2] as f64 * up[2]
+        };
+        let mut slots: heapless::Vec<usize, GEO_TIPS> = heapless::Vec::new();
+        if up.iter().any(|&c| c != 0.0) {
+            let stem = (0..tips.len())
+                .min_by(|&a, &b| height(tips[a]).total_cmp(&height(tips[b])))
+                .unwrap_or(0);
+            let _ = slots.push(stem);
+        }
+        for k in 0..tips.len() {
+            if slots.len() < n && !slots.contains(&k) {
+                let _ = slots.push(k);
+            }
+        }
         let v0 = far(&self.dist, &|d| {
-            let s: f32 = d[..n].iter().sum();
+            let s: f32 = slots.iter().map(|&k| d[k]).sum();
             if s.is_finite() { -s } else { f32::NEG_INFINITY }
         });
-        if v0 == u32::MAX || tips.contains(&v0) {
+        if v0 == u32::MAX || slots.iter().any(|&k| tips[k] == v0) {
             return None;
         }
         let mut v = VertexIndices::new();
         let _ = v.push(v0);
-        v.extend(tips.iter().copied());
+        v.extend(slots.iter().map(|&k| tips[k]));
         Some(v)
     }
 }
 
-/// Farthest-point sampling of n extremities, then one start per choice of the stem tip.
+/// Farthest-point sampling of n extremities (Euclidean) and their junction.
 fn tips_starts(
     cloud: &[Point],
     axes: &Axes,
@@ -220,18 +258,11 @@ fn tips_starts(
             s(a).total_cmp(&s(b)).then(a.cmp(&b))
         })
         .unwrap_or(0);
-    for stem in 0..tips.len().min(MAX_STARTS) {
-        let mut v = VertexIndices::new();
-        let _ = v.push(v0);
-        let _ = v.push(tips[stem]);
-        for (j, &t) in tips.iter().enumerate() {
-            if j != stem {
-                let _ = v.push(t);
-            }
-        }
-        if v.len() == n + 1 {
-            let _ = out.push(v);
-        }
+    let mut v = VertexIndices::new();
+    let _ = v.push(v0);
+    v.extend(tips.iter().copied());
+    if v.len() == n + 1 {
+        let _ = out.push(v);
     }
 }
 

@@ -72,7 +72,7 @@ impl Default for PoseParams {
             voxel_cell: voxel::PAPER_CELL,
             max_points: voxel::PAPER_CAP,
             init: init::Init::Geodesic,
-            refine: refine::Refine::Off,
+            refine: refine::Refine::Junction,
             picking_distance: 0.005,
             up: [0.0, -1.0, 0.0],
         }
@@ -286,7 +286,7 @@ impl PoseEstimator {
                     max_iterations: params.max_iterations,
                     deadline: Some(deadline),
                 };
-                let starts = init::initial_sets(cloud, &axes, params.n, params.init);
+                let starts = init::initial_sets(cloud, &axes, params.n, params.init, params.up);
                 let mut best: Option<search::SearchOutcome> = None;
                 let mut stop = Stop::Converged;
                 for s in &starts {

@@ -1,14 +1,18 @@
 //! Refinement of the searched pose (beyond the paper; `shared/specs/opvsm.md`).
 //!
 //! The paper's Z = unit(v0 - v1) rests on two surface points a short stem apart, so a
-//! millimetre of noise tilts it by degrees. [`Refine::Stem`] fits a line to the points the
-//! stem owns (vertex v1 and edge e0, as the loss assigns them) and takes its direction as Z,
-//! and moves the origin onto that line. The searched vertices are not changed, so the
-//! paper's loss of the result stays what `teabud loss` reports.
+//! millimetre of noise tilts it by degrees, and its v0 drifts along the flat loss. The
+//! searched vertices are not changed by any refinement, so the paper's loss of the result
+//! stays what `teabud loss` reports; only the frame is re-estimated from the cloud.
 //!
-//! Measured on the synthetic clouds (`teabud eval-pose`), the line fit does **not** help
-//! (a 1-3 mm stem under 1-4 mm of depth noise gives a worse direction than the chord v0-v1),
-//! so the default is [`Refine::Off`]; the options stay for measurement on real clouds.
+//! - [`Refine::Junction`] (default): a robust line through the stem's points (re-selected
+//!   three times around the current line, below v0), then the bifurcation on that line where
+//!   the bud's and the leaf's points leave it. On the synthetic clouds it halves the median Z
+//!   error and lifts the correct rate by ~20 points (`teabud eval-pose`, see README).
+//! - [`Refine::StemAxis`], [`Refine::Stem`]: a line through the points the loss gives to the
+//!   stem (v1 and e0); measured worse than no refinement (those sets mix in the bud's and
+//!   leaf's points near v0), kept for comparison.
+//! - [`Refine::Off`]: the paper's frame.
 
 use nalgebra::Vector3;
 
@@ -29,6 +33,9 @@ pub enum Refine {
     StemAxis,
     /// Z from the stem line and the origin projected onto it.
     Stem,
+    /// Z from a robust stem line (points re-selected around the line, below v0), origin at
+    /// the stem's top: where the bud's and leaf's points leave the stem line.
+    Junction,
 }
 
 /// Stem points nearer v0 than this share of the stem edge are left out of the line fit:
@@ -50,8 +57,10 @@ pub fn refine(
     owner_buf: &mut Vec<u8>,
     stem_buf: &mut Vec<Point>,
 ) -> Pose {
-    if mode == Refine::Off {
-        return paper;
+    match mode {
+        Refine::Off => return paper,
+        Refine::Junction => return junction(cloud, vertices, paper, stem_buf),
+        _ => {}
     }
     let n = vertices.len() - 1;
     owners(cloud, vertices, owner_buf);
@@ -141,4 +150,82 @@ pub fn stem_first(
 
 fn vec3(v: &Point) -> Vector3<f64> {
     Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)
+}
+
+/// Points within this distance of the stem line belong to the stem.
+const STEM_RADIUS_M: f64 = 0.0025;
+/// Points farther than this from the stem line belong to the bud or a leaf.
+const OFF_STEM_M: f64 = 0.0035;
+/// The stem line is fitted to points at least this far below v0.
+const BELOW_V0_M: f64 = 0.002;
+/// The bifurcation height is this low quantile of the off-stem points' heights...
+const JUNCTION_QUANTILE: f64 = 0.05;
+/// ...less this: off-stem points start a little above the bifurcation (the bud and the
+/// petiole need a few millimetres to leave the 3.5 mm band).
+const JUNCTION_BIAS_M: f64 = 0.002;
+
+/// [`Refine::Junction`]: a robust stem line, then the bifurcation on it.
+fn junction(cloud: &[Point], vertices: &[Point], paper: Pose, stem_buf: &mut Vec<Point>) -> Pose {
+    let v0 = vec3(&vertices[0]);
+    let mut base = vec3(&vertices[1]);
+    let mut dir = paper.z();
+    // Re-select the stem's points around the current line and refit, three times.
+    for _ in 0..3 {
+        let top = (v0 - base).dot(&dir) - BELOW_V0_M;
+        stem_buf.clear();
+        stem_buf.extend(cloud.iter().filter(|p| {
+            let w = vec3(p) - base;
+            let s = w.dot(&dir);
+            (w - dir * s).norm() < STEM_RADIUS_M && s > -BELOW_V0_M && s < top
+        }));
+        if stem_buf.len() < MIN_STEM_POINTS {
+            break;
+        }
+        let a = principal_axes(stem_buf);
+        if a.variances[0] < MIN_ELONGATION * a.variances[1] {
+            break;
+        }
+        let d = if a.axes[0].dot(&dir) < 0.0 {
+            -a.axes[0]
+        } else {
+            a.axes[0]
+        };
+        if d.dot(&paper.z()).clamp(-1.0, 1.0).acos().to_degrees() > MAX_TILT_DEG {
+            break;
+        }
+        base = a.centroid + d * (base - a.centroid).dot(&d);
+        dir = d;
+    }
+    // Heights along the stem line of the points that have left it: the lowest of them
+    // (a low quantile, robust to stray points) mark the bifurcation.
+    let mut lo = [f64::INFINITY; 64];
+    let mut count = 0usize;
+    let mut heights = |s: f64| {
+        count += 1;
+        // Keep the 64 smallest heights without sorting the whole cloud.
+        if s < lo[63] {
+            let mut i = 63;
+            while i > 0 && lo[i - 1] > s {
+                lo[i] = lo[i - 1];
+                i -= 1;
+            }
+            lo[i] = s;
+        }
+    };
+    for p in cloud {
+        let w = vec3(p) - base;
+        let s = w.dot(&dir);
+        if s > 0.0 && (w - dir * s).norm() > OFF_STEM_M {
+            heights(s);
+        }
+    }
+    let origin = if count >= MIN_STEM_POINTS {
+        let rank = ((count as f64 * JUNCTION_QUANTILE) as usize)
+            .min(63)
+            .min(count - 1);
+        base + dir * (lo[rank] - JUNCTION_BIAS_M)
+    } else {
+        base + dir * (v0 - base).dot(&dir)
+    };
+    Pose::from_axes(origin, dir, paper.x()).unwrap_or(paper)
 }
