@@ -1,1 +1,124 @@
-fn main() {}
+//! Micro-benchmarks of the pose core on 800-point clouds (the paper's cap).
+//!
+//! `cargo bench --bench opvsm`. The optimised loss (`loss_fast`: the search's incremental
+//! evaluator) runs beside the plain full recompute (`loss_full`) on the same candidates.
+
+use std::time::Duration;
+
+use divan::Bencher;
+use teabud::cloud::{Point, VoxelFilter, voxel};
+use teabud::pose::init::{Init, initial_sets};
+use teabud::pose::loss::{LossEvaluator, loss};
+use teabud::pose::pca::principal_axes;
+use teabud::pose::{PoseEstimator, PoseParams};
+use teabud::source::synth::clouds::{CloudSynthParams, generate_one};
+
+fn main() {
+    divan::main();
+}
+
+/// Raw clouds near the camera (many points) and their voxel-filtered, capped versions.
+fn clouds() -> Vec<(Vec<Point>, Vec<Point>)> {
+    let p = CloudSynthParams {
+        distance_m: (0.2, 0.25),
+        ..Default::default()
+    };
+    let mut vf = VoxelFilter::new();
+    (0..8)
+        .map(|i| {
+            let raw = generate_one(5, i, &p).points;
+            let mut used = Vec::new();
+            vf.filter_capped(&raw, voxel::PAPER_CELL, voxel::PAPER_CAP, &mut used);
+            (raw, used)
+        })
+        .collect()
+}
+
+#[divan::bench(sample_count = 200)]
+fn estimate_default(b: Bencher) {
+    let cs = clouds();
+    let params = PoseParams {
+        budget: Duration::from_secs(10),
+        ..Default::default()
+    };
+    let mut e = PoseEstimator::new();
+    let mut i = 0;
+    b.bench_local(|| {
+        i = (i + 1) % cs.len();
+        e.estimate(&cs[i].0, &params).unwrap()
+    });
+}
+
+#[divan::bench]
+fn voxel_filter_raw(b: Bencher) {
+    let cs = clouds();
+    let mut vf = VoxelFilter::new();
+    let mut out = Vec::new();
+    let mut i = 0;
+    b.bench_local(|| {
+        i = (i + 1) % cs.len();
+        vf.filter_capped(&cs[i].0, voxel::PAPER_CELL, voxel::PAPER_CAP, &mut out)
+    });
+}
+
+#[divan::bench]
+fn init_geodesic(b: Bencher) {
+    let cs = clouds();
+    let mut i = 0;
+    b.bench_local(|| {
+        i = (i + 1) % cs.len();
+        let c = &cs[i].1;
+        initial_sets(c, &principal_axes(c), 3, Init::Geodesic, [0.0, -1.0, 0.0])
+    });
+}
+
+fn candidates(c: &[Point]) -> (Vec<Point>, Vec<Point>) {
+    let verts: Vec<Point> = (0..4).map(|j| c[j * c.len() / 4]).collect();
+    let cands: Vec<Point> = (0..16).map(|j| c[(j * 37 + 5) % c.len()]).collect();
+    (verts, cands)
+}
+
+/// One candidate evaluation for v2, full recompute.
+#[divan::bench]
+fn loss_full(b: Bencher) {
+    let cs = clouds();
+    let c = &cs[0].1;
+    let (verts, cands) = candidates(c);
+    let mut j = 0;
+    b.bench_local(|| {
+        j = (j + 1) % cands.len();
+        let mut v = verts.clone();
+        v[2] = cands[j];
+        loss(c, &v).unwrap().total
+    });
+}
+
+/// One candidate evaluation for v2, the search's incremental evaluator.
+#[divan::bench]
+fn loss_fast(b: Bencher) {
+    let cs = clouds();
+    let c = &cs[0].1;
+    let (verts, cands) = candidates(c);
+    let mut ev = LossEvaluator::new();
+    ev.prepare(c, &verts, 2);
+    let mut j = 0;
+    b.bench_local(|| {
+        j = (j + 1) % cands.len();
+        ev.eval(c, cands[j])
+    });
+}
+
+/// One candidate evaluation for v0 (all edges move), the incremental evaluator.
+#[divan::bench]
+fn loss_fast_v0(b: Bencher) {
+    let cs = clouds();
+    let c = &cs[0].1;
+    let (verts, cands) = candidates(c);
+    let mut ev = LossEvaluator::new();
+    ev.prepare(c, &verts, 0);
+    let mut j = 0;
+    b.bench_local(|| {
+        j = (j + 1) % cands.len();
+        ev.eval(c, cands[j])
+    });
+}

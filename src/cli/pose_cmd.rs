@@ -19,8 +19,64 @@ pub struct PoseCmd {
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
+    /// Write the searched cloud as PLY, each point coloured by the graph element that owns
+    /// it (v0 white, stem red, bud green, leaf blue; edges lighter), the vertices as large
+    /// yellow clusters: for looking at a fit in any PLY viewer.
+    #[arg(long = "save-ply", value_name = "OUT.ply")]
+    save_ply: Option<PathBuf>,
     #[command(flatten)]
     pose: PoseArgs,
+}
+
+/// Colours of the graph elements: vertex v_i, then edge j lighter.
+const VERTEX_RGB: [[u8; 3]; 8] = [
+    [255, 255, 255],
+    [220, 40, 40],
+    [40, 180, 60],
+    [50, 90, 230],
+    [200, 60, 200],
+    [230, 150, 30],
+    [30, 200, 200],
+    [150, 150, 150],
+];
+
+fn lighter(c: [u8; 3]) -> [u8; 3] {
+    c.map(|v| v / 2 + 100)
+}
+
+/// The searched cloud coloured by owner, plus a small yellow cross at each vertex.
+fn fit_picture(
+    cloud: &[teabud::cloud::Point],
+    e: &Estimate,
+) -> (Vec<teabud::cloud::Point>, Vec<[u8; 3]>) {
+    let mut pts = cloud.to_vec();
+    let mut rgb = Vec::with_capacity(pts.len());
+    if e.vertices.is_empty() {
+        rgb.resize(pts.len(), [180, 180, 180]);
+        return (pts, rgb);
+    }
+    let n = e.vertices.len() - 1;
+    let mut owners = Vec::new();
+    teabud::pose::loss::owners(cloud, &e.vertices, &mut owners);
+    rgb.extend(owners.iter().map(|&o| {
+        let o = o as usize;
+        if o <= n {
+            VERTEX_RGB[o]
+        } else {
+            lighter(VERTEX_RGB[o - n])
+        }
+    }));
+    for v in &e.vertices {
+        for k in 0..3 {
+            for step in [-2.0f32, -1.0, 1.0, 2.0] {
+                let mut p = *v;
+                p[k] += step * 0.0003;
+                pts.push(p);
+                rgb.push([255, 220, 0]);
+            }
+        }
+    }
+    (pts, rgb)
 }
 
 /// The JSON object of one estimate (the schema other tools read).
@@ -51,9 +107,14 @@ impl PoseCmd {
     pub fn run(self) -> anyhow::Result<ExitCode> {
         let params = self.pose.params(self.method)?;
         let cloud = ply::read(&self.cloud)?;
-        let est = PoseEstimator::new()
+        let mut estimator = PoseEstimator::new();
+        let est = estimator
             .estimate(&cloud.points, &params)
             .with_context(|| format!("{}: no pose", self.cloud.display()))?;
+        if let Some(out) = &self.save_ply {
+            let (pts, rgb) = fit_picture(estimator.used_cloud(), &est);
+            ply::write(out, &pts, Some(&rgb), ply::WriteFormat::BinaryLe)?;
+        }
         if self.json {
             println!("{}", estimate_json(&est, self.method));
             return Ok(ExitCode::SUCCESS);

@@ -1,0 +1,213 @@
+//! The `teabud` command line as users and other tools meet it.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn teabud(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_teabud"))
+        .args(args)
+        .output()
+        .expect("run teabud")
+}
+
+fn sample() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("samples/bud.ply")
+        .display()
+        .to_string()
+}
+
+fn json(o: &Output) -> serde_json::Value {
+    assert!(
+        o.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("one JSON object on stdout")
+}
+
+#[test]
+fn pose_json_has_the_documented_fields() {
+    for method in ["opvsm", "pca"] {
+        let v = json(&teabud(&["pose", &sample(), "--method", method, "--json"]));
+        for key in [
+            "points_in",
+            "points_used",
+            "vertices",
+            "origin",
+            "rotation",
+            "quaternion",
+            "picking_point",
+            "loss",
+            "iterations",
+            "truncated",
+            "elapsed_ms",
+        ] {
+            assert!(v.get(key).is_some(), "{method}: missing {key}");
+        }
+        assert!(v["points_used"].as_u64().unwrap() <= 800);
+        let r = &v["rotation"];
+        let m: Vec<Vec<f64>> = (0..3)
+            .map(|i| (0..3).map(|j| r[i][j].as_f64().unwrap()).collect())
+            .collect();
+        let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
+        assert!((det - 1.0).abs() < 1e-6, "{method}: det {det}");
+        let q: Vec<f64> = (0..4)
+            .map(|i| v["quaternion"][i].as_f64().unwrap())
+            .collect();
+        assert!((q.iter().map(|x| x * x).sum::<f64>() - 1.0).abs() < 1e-9);
+        if method == "opvsm" {
+            assert_eq!(v["vertices"].as_array().unwrap().len(), 4);
+            assert!(v["loss"].as_f64().unwrap() > 0.0);
+        } else {
+            assert!(v["loss"].is_null());
+        }
+    }
+}
+
+#[test]
+fn the_sample_pose_is_correct_against_its_ground_truth() {
+    let v = json(&teabud(&["pose", &sample(), "--json"]));
+    let gt: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/gt.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let c = &gt["clouds"][0];
+    let p = |x: &serde_json::Value| -> [f64; 3] { [0, 1, 2].map(|i| x[i].as_f64().unwrap()) };
+    let (v0, v1) = (p(&c["v0"]), p(&c["v1"]));
+    let o = p(&v["origin"]);
+    let dist = ((o[0] - v0[0]).powi(2) + (o[1] - v0[1]).powi(2) + (o[2] - v0[2]).powi(2)).sqrt();
+    assert!(dist < 0.005, "origin {dist} m off");
+    let z_true = [v0[0] - v1[0], v0[1] - v1[1], v0[2] - v1[2]];
+    let nz = z_true.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let z = [0, 1, 2].map(|i| v["rotation"][i][2].as_f64().unwrap());
+    let cos = (0..3).map(|i| z[i] * z_true[i] / nz).sum::<f64>();
+    assert!(
+        cos.acos().to_degrees() < 15.0,
+        "Z {} degrees off",
+        cos.acos().to_degrees()
+    );
+}
+
+#[test]
+fn loss_command_reports_the_vertices_loss_on_the_cloud_as_given() {
+    let pose = json(&teabud(&[
+        "pose",
+        &sample(),
+        "--json",
+        "--voxel",
+        "0.000001,0.000001,0.000001",
+        "--max-points",
+        "100000",
+    ]));
+    let verts: Vec<String> = pose["vertices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| format!("{},{},{}", v[0], v[1], v[2]))
+        .collect();
+    let l = json(&teabud(&[
+        "loss",
+        &sample(),
+        "--vertices",
+        &verts.join(";"),
+        "--json",
+    ]));
+    for key in [
+        "total",
+        "ls",
+        "lv",
+        "le",
+        "eta",
+        "vertex_sets",
+        "edge_sets",
+        "points",
+    ] {
+        assert!(l.get(key).is_some(), "missing {key}");
+    }
+    // No voxel filter in `pose` (a 1 um grid) and none in `loss`: the same cloud, the same loss.
+    let (a, b) = (l["total"].as_f64().unwrap(), pose["loss"].as_f64().unwrap());
+    assert!((a - b).abs() <= 1e-9 * b.abs(), "{a} vs {b}");
+    let sizes: u64 = ["vertex_sets", "edge_sets"]
+        .iter()
+        .flat_map(|k| l[k].as_array().unwrap().iter().map(|x| x.as_u64().unwrap()))
+        .sum();
+    assert_eq!(
+        sizes,
+        l["points"].as_u64().unwrap(),
+        "every point has one owner"
+    );
+}
+
+#[test]
+fn synth_is_deterministic_and_eval_pose_reads_it() {
+    let d = tempfile::tempdir().unwrap();
+    let (a, b) = (d.path().join("a"), d.path().join("b"));
+    for dir in [&a, &b] {
+        let o = teabud(&[
+            "synth",
+            "clouds",
+            dir.to_str().unwrap(),
+            "--n",
+            "6",
+            "--seed",
+            "9",
+            "--noise",
+            "1",
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    for f in ["gt.json", "cloud_00000.ply", "cloud_00005.ply"] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    let v = json(&teabud(&[
+        "eval-pose",
+        a.to_str().unwrap(),
+        "--json",
+        "--methods",
+        "pca,opvsm-paper,opvsm",
+    ]));
+    let arr = v.as_array().unwrap();
+    assert_eq!(arr.len(), 3);
+    for s in arr {
+        assert_eq!(s["clouds"], 6);
+        assert!(s["correct_pct"].as_f64().unwrap() >= 0.0);
+    }
+    let text = teabud(&["eval-pose", a.to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&text.stdout).contains("correct"));
+}
+
+#[test]
+fn errors_name_the_file_and_exit_nonzero() {
+    let d = tempfile::tempdir().unwrap();
+    let bad = d.path().join("broken.ply");
+    std::fs::write(&bad, b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n").unwrap();
+    let o = teabud(&["pose", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("broken.ply") && err.contains("ends at vertex 1 of 3"),
+        "{err}"
+    );
+    let nan = d.path().join("nan.ply");
+    std::fs::write(&nan, b"ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0.3\n0.01 0 0.3\nnan 0 0.3\n0 0.01 0.3\n0.01 0.01 0.31\n").unwrap();
+    let o = teabud(&["pose", nan.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("nan.ply") && err.contains("point 2"),
+        "{err}"
+    );
+    let o = teabud(&["pose", &sample(), "--n", "12"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("n = 12"));
+    let o = teabud(&["loss", &sample(), "--vertices", "0,0,0;1,1"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("v1"));
+    let o = teabud(&["pose", d.path().join("missing.ply").to_str().unwrap()]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("missing.ply"));
+}
