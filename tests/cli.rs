@@ -12,7 +12,7 @@ fn teabud(args: &[&str]) -> Output {
 
 fn sample() -> String {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("samples/bud.ply")
+        .join("samples/clouds/cloud_00000.ply")
         .display()
         .to_string()
 }
@@ -68,28 +68,19 @@ fn pose_json_has_the_documented_fields() {
 }
 
 #[test]
-fn the_sample_pose_is_correct_against_its_ground_truth() {
-    let v = json(&teabud(&["pose", &sample(), "--json"]));
-    let gt: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/gt.json"))
-            .unwrap(),
-    )
-    .unwrap();
-    let c = &gt["clouds"][0];
-    let p = |x: &serde_json::Value| -> [f64; 3] { [0, 1, 2].map(|i| x[i].as_f64().unwrap()) };
-    let (v0, v1) = (p(&c["v0"]), p(&c["v1"]));
-    let o = p(&v["origin"]);
-    let dist = ((o[0] - v0[0]).powi(2) + (o[1] - v0[1]).powi(2) + (o[2] - v0[2]).powi(2)).sqrt();
-    assert!(dist < 0.005, "origin {dist} m off");
-    let z_true = [v0[0] - v1[0], v0[1] - v1[1], v0[2] - v1[2]];
-    let nz = z_true.iter().map(|x| x * x).sum::<f64>().sqrt();
-    let z = [0, 1, 2].map(|i| v["rotation"][i][2].as_f64().unwrap());
-    let cos = (0..3).map(|i| z[i] * z_true[i] / nz).sum::<f64>();
-    assert!(
-        cos.acos().to_degrees() < 15.0,
-        "Z {} degrees off",
-        cos.acos().to_degrees()
-    );
+fn the_shipped_samples_are_mostly_correct_against_their_ground_truth() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/clouds");
+    let v = json(&teabud(&[
+        "eval-pose",
+        dir.to_str().unwrap(),
+        "--json",
+        "--methods",
+        "pca,opvsm",
+    ]));
+    let (pca, opvsm) = (&v[0], &v[1]);
+    assert_eq!(opvsm["clouds"], 20);
+    assert!(opvsm["correct_pct"].as_f64().unwrap() >= 70.0, "{opvsm}");
+    assert!(opvsm["correct_pct"].as_f64().unwrap() > pca["correct_pct"].as_f64().unwrap());
 }
 
 #[test]

@@ -24,9 +24,9 @@ pub enum Init {
     /// Ours: the cloud's extremities (farthest-point sampling) as stem, bud and leaf tips,
     /// v0 at the point nearest all tips (Euclidean).
     Tips,
-    /// Ours: the same along the surface: tips by farthest-point sampling of geodesic
-    /// distances on a 5 mm neighbour graph, v0 the geodesic median of the tips (the junction
-    /// of a star-shaped cloud).
+    /// Ours: along the surface: v1 at the lowest point along `up`, the other tips by
+    /// farthest-point sampling of geodesic distance on a 5 mm neighbour graph, v0 the
+    /// geodesic median of the tips (the junction of a star-shaped cloud).
     Geodesic,
     /// Ours: every start above (geodesic, tips, axis both ways); the lowest final loss wins.
     Multi,
@@ -35,7 +35,7 @@ pub enum Init {
 /// Most initial sets one search may get.
 pub const MAX_STARTS: usize = 6;
 /// Most tips the geodesic start handles (n <= 4: BL1 and BL2); larger graphs use `Tips`.
-const GEO_TIPS: usize = 6;
+const GEO_TIPS: usize = 4;
 /// Fraction of the axis extent, from the stem end, where v0 starts.
 const V0_FRACTION: f64 = 0.35;
 /// Share of the axis extent, at the far end, where bud and leaf vertices start.
@@ -143,12 +143,12 @@ impl Geodesic {
 
     /// v0 and n tips, or None when the graph is too broken to tell (then Euclidean tips).
     ///
-    /// Farthest-point sampling finds n + 2 extremities; the lowest along `up` is taken as the
-    /// stem's end (a short stem's end is often not among the first n extremities of a cloud
-    /// whose leaf has wide corners), the first n - 1 others in sampling order as the bud and
-    /// leaf tips. A zero `up` takes the first n extremities.
+    /// The first tip is the stem's end: the lowest point along `up` (a short stem's end is
+    /// often not among the first extremities of a cloud whose leaf has wide corners); with a
+    /// zero `up`, the point farthest from the graph's best-connected point. The others follow
+    /// by farthest-point sampling of geodesic distance; v0 is the geodesic median of the tips.
     pub fn start(&mut self, cloud: &[Point], n: usize, up: [f64; 3]) -> Option<VertexIndices> {
-        if n + 2 > GEO_TIPS || cloud.len() < n + 3 {
+        if n > GEO_TIPS || cloud.len() < n + 1 {
             return None;
         }
         self.build(cloud);
@@ -171,16 +171,29 @@ impl Geodesic {
             best.1
         };
         let mut tips = VertexIndices::new();
-        let t0 = far(&self.dist, &|d| {
-            if reach(d, 0) { d[0] } else { f32::NEG_INFINITY }
-        });
+        let rooted = up.iter().any(|&c| c != 0.0);
+        let t0 = if rooted {
+            // The lowest reachable point along `up`: the stem's end.
+            let h = |i: usize| {
+                let p = cloud[i];
+                p[0] as f64 * up[0] + p[1] as f64 * up[1] + p[2] as f64 * up[2]
+            };
+            (0..cloud.len())
+                .filter(|&i| reach(&self.dist[i], 0))
+                .min_by(|&a, &b| h(a).total_cmp(&h(b)))
+                .map(|i| i as u32)
+                .unwrap_or(u32::MAX)
+        } else {
+            far(&self.dist, &|d| {
+                if reach(d, 0) { d[0] } else { f32::NEG_INFINITY }
+            })
+        };
         if t0 == u32::MAX {
             return None;
         }
         let _ = tips.push(t0);
         self.run(t0, 0);
-        let want = n + 2;
-        while tips.len() < want {
+        while tips.len() < n {
             let k = tips.len();
             let t = far(&self.dist, &|d| {
                 let m = d[..k].iter().cloned().fold(f32::INFINITY, f32::min);
@@ -192,33 +205,16 @@ impl Geodesic {
             let _ = tips.push(t);
             self.run(t, k);
         }
-        // Slots of the chosen tips: the stem's first.
-        let height = |i: u32| {
-            let p = cloud[i as usize];
-            p[0] as f64 * up[0] + p[1] as f64 * up[1] + p[2] as f64 * up[2]
-        };
-        let mut slots: heapless::Vec<usize, GEO_TIPS> = heapless::Vec::new();
-        if up.iter().any(|&c| c != 0.0) {
-            let stem = (0..tips.len())
-                .min_by(|&a, &b| height(tips[a]).total_cmp(&height(tips[b])))
-                .unwrap_or(0);
-            let _ = slots.push(stem);
-        }
-        for k in 0..tips.len() {
-            if slots.len() < n && !slots.contains(&k) {
-                let _ = slots.push(k);
-            }
-        }
         let v0 = far(&self.dist, &|d| {
-            let s: f32 = slots.iter().map(|&k| d[k]).sum();
+            let s: f32 = d[..n].iter().sum();
             if s.is_finite() { -s } else { f32::NEG_INFINITY }
         });
-        if v0 == u32::MAX || slots.iter().any(|&k| tips[k] == v0) {
+        if v0 == u32::MAX || tips.contains(&v0) {
             return None;
         }
         let mut v = VertexIndices::new();
         let _ = v.push(v0);
-        v.extend(slots.iter().map(|&k| tips[k]));
+        v.extend(tips.iter().copied());
         Some(v)
     }
 }

@@ -191,11 +191,67 @@ fn ray_weighted_axis(
     Some((c, if d.dot(&like) < 0.0 { -d } else { d }))
 }
 
+/// Stem direction search: thin cylinder radius and length, and the range of candidate
+/// directions (to points this far from the stem's end).
+const RAY_RADIUS_M: f64 = 0.002;
+const RAY_LENGTH_M: f64 = 0.016;
+const RAY_CANDIDATES_M: (f64, f64) = (0.004, 0.020);
+
+/// The direction from `from` along which the cloud is densest within a thin cylinder: the
+/// stem leaving its end. Candidates are the directions to the points 4-20 mm away within
+/// [`MAX_TILT_DEG`] of `like`; `near` is scratch.
+fn densest_ray(
+    cloud: &[Point],
+    from: Vector3<f64>,
+    like: Vector3<f64>,
+    near: &mut Vec<Point>,
+) -> Option<Vector3<f64>> {
+    let cos_max = MAX_TILT_DEG.to_radians().cos();
+    let reach = RAY_LENGTH_M.max(RAY_CANDIDATES_M.1);
+    near.clear();
+    near.extend(
+        cloud
+            .iter()
+            .filter(|p| (vec3(p) - from).norm_squared() <= reach * reach),
+    );
+    let mut best = (0usize, None);
+    for p in near.iter() {
+        let w = vec3(p) - from;
+        let dist = w.norm();
+        if !(RAY_CANDIDATES_M.0..=RAY_CANDIDATES_M.1).contains(&dist) {
+            continue;
+        }
+        let d = w / dist;
+        if d.dot(&like) < cos_max {
+            continue;
+        }
+        let count = near
+            .iter()
+            .filter(|q| {
+                let u = vec3(q) - from;
+                let s = u.dot(&d);
+                s > 0.0
+                    && s < RAY_LENGTH_M
+                    && (u - d * s).norm_squared() < RAY_RADIUS_M * RAY_RADIUS_M
+            })
+            .count();
+        if count > best.0 {
+            best = (count, Some(d));
+        }
+    }
+    best.1
+}
+
 /// [`Refine::Junction`]: a robust stem line, then the bifurcation on it.
 fn junction(cloud: &[Point], vertices: &[Point], paper: Pose, stem_buf: &mut Vec<Point>) -> Pose {
     let v0 = vec3(&vertices[0]);
     let mut base = vec3(&vertices[1]);
     let mut dir = paper.z();
+    // The stem's direction from its end first: v0 may sit off the stem, and a line started
+    // towards it would follow it.
+    if let Some(d) = densest_ray(cloud, base, dir, stem_buf) {
+        dir = d;
+    }
     // Re-select the stem's points around the current line and refit, three times.
     for _ in 0..3 {
         let top = (v0 - base).dot(&dir) - BELOW_V0_M;
