@@ -33,6 +33,10 @@ pub struct GtCloud {
     /// Camera-to-bifurcation distance, metres (informative).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub distance_m: Option<f64>,
+    /// World-up in the camera frame, as the robot knows it from its calibration (optional;
+    /// `teabud eval-pose --up-from-gt` uses it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub up: Option<[f64; 3]>,
 }
 
 impl GtCloud {

@@ -27,6 +27,10 @@ pub struct EvalPoseCmd {
     /// Print JSON (one summary per method) instead of a table.
     #[arg(long)]
     json: bool,
+    /// Use each cloud's `up` from gt.json (the robot's calibrated gravity direction) instead
+    /// of `--up`.
+    #[arg(long = "up-from-gt")]
+    up_from_gt: bool,
     #[command(flatten)]
     pose: PoseArgs,
 }
@@ -71,7 +75,18 @@ impl EvalPoseCmd {
                     c.file
                 )
             })?;
-            clouds.push((pts, truth));
+            let up = if self.up_from_gt {
+                Some(c.up.with_context(|| {
+                    format!(
+                        "{}: {}: no `up` for --up-from-gt",
+                        gt_path.display(),
+                        c.file
+                    )
+                })?)
+            } else {
+                None
+            };
+            clouds.push((pts, truth, up));
         }
         let mut est = PoseEstimator::new();
         let mut summaries: Vec<Summary> = Vec::new();
@@ -79,19 +94,27 @@ impl EvalPoseCmd {
             let params = variant(name, &self.pose)?;
             let trials: Vec<Trial> = clouds
                 .iter()
-                .map(|(pts, truth)| match est.estimate(&pts.points, &params) {
-                    Ok(e) => Trial {
-                        deviation: Some(Deviation::between(&e.pose, truth)),
-                        time_ms: e.elapsed.as_secs_f64() * 1e3,
-                        points_used: e.points_used,
-                        truncated: e.truncated,
-                    },
-                    Err(_) => Trial {
-                        deviation: None,
-                        time_ms: 0.0,
-                        points_used: 0,
-                        truncated: false,
-                    },
+                .map(|(pts, truth, up)| {
+                    match est.estimate(
+                        &pts.points,
+                        &PoseParams {
+                            up: up.unwrap_or(params.up),
+                            ..params
+                        },
+                    ) {
+                        Ok(e) => Trial {
+                            deviation: Some(Deviation::between(&e.pose, truth)),
+                            time_ms: e.elapsed.as_secs_f64() * 1e3,
+                            points_used: e.points_used,
+                            truncated: e.truncated,
+                        },
+                        Err(_) => Trial {
+                            deviation: None,
+                            time_ms: 0.0,
+                            points_used: 0,
+                            truncated: false,
+                        },
+                    }
                 })
                 .collect();
             summaries.push(summarise(name, &trials));

@@ -72,6 +72,7 @@ impl CloudsCmd {
                 v3,
                 noise_mm: Some(self.noise),
                 distance_m: Some(c.distance_m),
+                up: Some(c.up),
             });
         }
         let path = self.out.join("gt.json");

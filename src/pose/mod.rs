@@ -118,6 +118,11 @@ pub enum EstimateError {
     Params(String),
 }
 
+/// With the geodesic start rooted at the lowest point, the search's v1 began at the stem's
+/// end: its arm's stem score counts this much (lower is more stem-like), a prior the thinness
+/// and up cues must overcome (measured: 85.5 -> 88.5 % correct on the tuning set).
+const ROOTED_STEM_WEIGHT: f64 = 0.5;
+
 /// Spread (metres, one standard deviation) under which a cloud is degenerate.
 const DEGENERATE_SPREAD_M: f64 = 1e-4;
 
@@ -306,8 +311,17 @@ impl PoseEstimator {
                 }
                 let best = best.expect("at least one initial set");
                 est.vertices = best.vertices.iter().map(|&i| cloud[i as usize]).collect();
+                let rooted =
+                    params.init == init::Init::Geodesic && params.up.iter().any(|&c| c != 0.0);
                 if params.init != init::Init::Paper {
-                    refine::stem_first(cloud, &mut est.vertices, params.up, &mut self.owners);
+                    let bonus = if rooted { ROOTED_STEM_WEIGHT } else { 1.0 };
+                    refine::stem_first(
+                        cloud,
+                        &mut est.vertices,
+                        params.up,
+                        bonus,
+                        &mut self.owners,
+                    );
                 }
                 est.loss = Some(best.loss);
                 est.stop = Some(stop);

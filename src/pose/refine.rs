@@ -119,6 +119,7 @@ pub fn stem_first(
     cloud: &[Point],
     vertices: &mut [Point],
     up: [f64; 3],
+    v1_weight: f64,
     owner_buf: &mut Vec<u8>,
 ) -> usize {
     let n = vertices.len() - 1;
@@ -139,7 +140,10 @@ pub fn stem_first(
         if cnt[j] < MIN_ARM_POINTS || len <= 0.0 {
             continue;
         }
-        let score = cnt[j] as f64 / len * (UP_PRIOR_OFFSET + arm.dot(&up) / len);
+        let mut score = cnt[j] as f64 / len * (UP_PRIOR_OFFSET + arm.dot(&up) / len);
+        if j == 0 {
+            score *= v1_weight;
+        }
         if score < best.0 {
             best = (score, j);
         }
@@ -154,8 +158,12 @@ fn vec3(v: &Point) -> Vector3<f64> {
 
 /// Points within this distance of the stem line belong to the stem.
 const STEM_RADIUS_M: f64 = 0.0025;
-/// Points farther than this from the stem line belong to the bud or a leaf.
-const OFF_STEM_M: f64 = 0.0035;
+/// Points farther than this from the stem line (laterally) belong to the bud or a leaf.
+const OFF_STEM_M: f64 = 0.003;
+/// In that lateral distance the component along the viewing ray counts this much: D4xx
+/// depth noise (along the ray) would otherwise throw the stem's own points out of its band
+/// and put the bifurcation too low (measured on 2 mm clouds: 57 -> 66 % correct).
+const LATERAL_RAY_WEIGHT: f64 = 0.25;
 /// The stem line is fitted to points at least this far below v0.
 const BELOW_V0_M: f64 = 0.002;
 /// The bifurcation height is this low quantile of the off-stem points' heights...
@@ -273,27 +281,27 @@ fn junction(cloud: &[Point], vertices: &[Point], paper: Pose, stem_buf: &mut Vec
         base = c + d * (base - c).dot(&d);
         dir = d;
     }
-    // Heights along the stem line of the points that have left it: the lowest of them
-    // (a low quantile, robust to stray points) mark the bifurcation.
+    // Heights along the stem line of the points that have left it (laterally: depth noise
+    // along the ray is discounted, see LATERAL_RAY_WEIGHT): the lowest of them, a low
+    // quantile robust to stray points, mark the bifurcation.
+    let ray = base.normalize();
+    let lateral = |u: Vector3<f64>| (u - ray * ((1.0 - LATERAL_RAY_WEIGHT) * u.dot(&ray))).norm();
     let mut lo = [f64::INFINITY; 64];
     let mut count = 0usize;
-    let mut heights = |s: f64| {
-        count += 1;
-        // Keep the 64 smallest heights without sorting the whole cloud.
-        if s < lo[63] {
-            let mut i = 63;
-            while i > 0 && lo[i - 1] > s {
-                lo[i] = lo[i - 1];
-                i -= 1;
-            }
-            lo[i] = s;
-        }
-    };
     for p in cloud {
         let w = vec3(p) - base;
         let s = w.dot(&dir);
-        if s > 0.0 && (w - dir * s).norm() > OFF_STEM_M {
-            heights(s);
+        if s > 0.0 && lateral(w - dir * s) > OFF_STEM_M {
+            count += 1;
+            // Keep the 64 smallest heights without sorting the whole cloud.
+            if s < lo[63] {
+                let mut i = 63;
+                while i > 0 && lo[i - 1] > s {
+                    lo[i] = lo[i - 1];
+                    i -= 1;
+                }
+                lo[i] = s;
+            }
         }
     }
     let origin = if count >= MIN_STEM_POINTS {

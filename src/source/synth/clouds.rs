@@ -61,6 +61,9 @@ pub struct SynthCloud {
     pub vertices: [Point; 4],
     /// Camera-to-bifurcation distance, metres.
     pub distance_m: f64,
+    /// World-up in the camera frame (unit): what the robot knows from its hand-eye
+    /// calibration and arm pose.
+    pub up: [f64; 3],
 }
 
 /// The cloud of index `index` of the set `seed`: each cloud has its own random stream, so
@@ -188,10 +191,13 @@ pub fn generate(rng: &mut impl Rng, params: &CloudSynthParams) -> SynthCloud {
     });
     let v0 = &vertices[0];
     let distance_m = ((v0[0] * v0[0] + v0[1] * v0[1] + v0[2] * v0[2]) as f64).sqrt();
+    // World-up (0, 0, 1) in camera coordinates.
+    let up = [right.z, down.z, fwd.z];
     SynthCloud {
         points,
         vertices,
         distance_m,
+        up,
     }
 }
 
