@@ -90,7 +90,8 @@ fn shuffled_and_translated_clouds_give_the_same_pose() {
             "cloud {i}: shuffle changed the vertices"
         );
         assert_eq!(a.pose, b.pose);
-        // Translate. The translated f32 coordinates are rounded (a few 1e-8 m), which may flip
+        // Translate, with the viewpoint (the refinement weighs depth noise along the rays from
+        // the camera). The translated f32 coordinates are rounded (a few 1e-8 m), which may flip
         // a point across one of the refinement's thresholds: the searched vertices must be the
         // same points, the pose the same within a fraction of the correctness bounds.
         let t = [0.125f32, -0.0625, 0.25];
@@ -99,7 +100,11 @@ fn shuffled_and_translated_clouds_give_the_same_pose() {
             .iter()
             .map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]])
             .collect();
-        let d = e.estimate(&tr, &unbounded()).unwrap();
+        let moved_view = PoseParams {
+            viewpoint: t.map(|c| c as f64),
+            ..unbounded()
+        };
+        let d = e.estimate(&tr, &moved_view).unwrap();
         for (va, vd) in a.vertices.iter().zip(&d.vertices) {
             for k in 0..3 {
                 assert!(

@@ -73,6 +73,10 @@ pub struct PoseArgs {
     /// "0,0,0" for none.
     #[arg(long, default_value = "0,-1,0", value_parser = parse_vec3)]
     up: [f32; 3],
+    /// Camera centre "x,y,z" in the cloud's frame (metres): the origin for camera-frame
+    /// clouds; the refinement discounts depth noise along the rays from it.
+    #[arg(long, default_value = "0,0,0", value_parser = parse_vec3)]
+    viewpoint: [f32; 3],
 }
 
 impl PoseArgs {
@@ -95,6 +99,7 @@ impl PoseArgs {
             refine: self.refine,
             picking_distance: self.picking_mm / 1e3,
             up: self.up.map(|c| c as f64),
+            viewpoint: self.viewpoint.map(|c| c as f64),
         };
         p.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(p)

@@ -59,6 +59,10 @@ pub struct PoseParams {
     /// World-up in the camera frame (unit, or zero for none): a prior that tells the stem
     /// (below the bifurcation) from the bud and leaf. See [`refine::stem_first`].
     pub up: [f64; 3],
+    /// The camera centre in the cloud's frame (the origin for clouds in the camera frame):
+    /// the refinement discounts depth noise along the rays from it. A cloud moved into
+    /// another frame must bring its viewpoint along.
+    pub viewpoint: [f64; 3],
 }
 
 impl Default for PoseParams {
@@ -75,6 +79,7 @@ impl Default for PoseParams {
             refine: refine::Refine::Junction,
             picking_distance: 0.005,
             up: [0.0, -1.0, 0.0],
+            viewpoint: [0.0; 3],
         }
     }
 }
@@ -189,6 +194,9 @@ impl PoseParams {
                 "max_points = {} (must be >= n + 1)",
                 self.max_points
             ));
+        }
+        if !self.viewpoint.iter().all(|c| c.is_finite()) {
+            bad.push(format!("viewpoint = {:?} (must be finite)", self.viewpoint));
         }
         if !self.up.iter().all(|c| c.is_finite()) {
             bad.push(format!("up = {:?} (must be finite)", self.up));
@@ -332,6 +340,7 @@ impl PoseEstimator {
                     &est.vertices,
                     paper,
                     params.refine,
+                    params.viewpoint,
                     &mut self.owners,
                     &mut self.scratch,
                 );

@@ -54,12 +54,13 @@ pub fn refine(
     vertices: &[Point],
     paper: Pose,
     mode: Refine,
+    eye: [f64; 3],
     owner_buf: &mut Vec<u8>,
     stem_buf: &mut Vec<Point>,
 ) -> Pose {
     match mode {
         Refine::Off => return paper,
-        Refine::Junction => return junction(cloud, vertices, paper, stem_buf),
+        Refine::Junction => return junction(cloud, vertices, paper, Vector3::from(eye), stem_buf),
         _ => {}
     }
     let n = vertices.len() - 1;
@@ -182,10 +183,11 @@ const RAY_WEIGHT: f64 = 0.5;
 /// `pts` with the mapped coordinates.
 fn ray_weighted_axis(
     pts: &mut [Point],
+    eye: Vector3<f64>,
     like: Vector3<f64>,
 ) -> Option<(Vector3<f64>, Vector3<f64>)> {
     let c = pts.iter().map(vec3).sum::<Vector3<f64>>() / pts.len() as f64;
-    let ray = c.normalize();
+    let ray = (c - eye).normalize();
     for p in pts.iter_mut() {
         let v = vec3(p) - c;
         let w = v - ray * ((1.0 - RAY_WEIGHT) * v.dot(&ray));
@@ -222,7 +224,7 @@ fn densest_ray(
             .iter()
             .filter(|p| (vec3(p) - from).norm_squared() <= reach * reach),
     );
-    let mut best = (0usize, None);
+    let mut best = (0.0f64, None);
     for p in near.iter() {
         let w = vec3(p) - from;
         let dist = w.norm();
@@ -233,16 +235,21 @@ fn densest_ray(
         if d.dot(&like) < cos_max {
             continue;
         }
-        let count = near
+        // A smooth count (weight 1 on the axis, 0 at the radius), so that a point moved by
+        // rounding does not flip the choice.
+        let count: f64 = near
             .iter()
-            .filter(|q| {
+            .map(|q| {
                 let u = vec3(q) - from;
                 let s = u.dot(&d);
-                s > 0.0
-                    && s < RAY_LENGTH_M
-                    && (u - d * s).norm_squared() < RAY_RADIUS_M * RAY_RADIUS_M
+                let r2 = (u - d * s).norm_squared() / (RAY_RADIUS_M * RAY_RADIUS_M);
+                if s > 0.0 && s < RAY_LENGTH_M && r2 < 1.0 {
+                    1.0 - r2
+                } else {
+                    0.0
+                }
             })
-            .count();
+            .sum();
         if count > best.0 {
             best = (count, Some(d));
         }
@@ -251,7 +258,13 @@ fn densest_ray(
 }
 
 /// [`Refine::Junction`]: a robust stem line, then the bifurcation on it.
-fn junction(cloud: &[Point], vertices: &[Point], paper: Pose, stem_buf: &mut Vec<Point>) -> Pose {
+fn junction(
+    cloud: &[Point],
+    vertices: &[Point],
+    paper: Pose,
+    eye: Vector3<f64>,
+    stem_buf: &mut Vec<Point>,
+) -> Pose {
     let v0 = vec3(&vertices[0]);
     let mut base = vec3(&vertices[1]);
     let mut dir = paper.z();
@@ -272,7 +285,7 @@ fn junction(cloud: &[Point], vertices: &[Point], paper: Pose, stem_buf: &mut Vec
         if stem_buf.len() < MIN_STEM_POINTS {
             break;
         }
-        let Some((c, d)) = ray_weighted_axis(stem_buf, dir) else {
+        let Some((c, d)) = ray_weighted_axis(stem_buf, eye, dir) else {
             break;
         };
         if d.dot(&paper.z()).clamp(-1.0, 1.0).acos().to_degrees() > MAX_TILT_DEG {
@@ -284,7 +297,7 @@ fn junction(cloud: &[Point], vertices: &[Point], paper: Pose, stem_buf: &mut Vec
     // Heights along the stem line of the points that have left it (laterally: depth noise
     // along the ray is discounted, see LATERAL_RAY_WEIGHT): the lowest of them, a low
     // quantile robust to stray points, mark the bifurcation.
-    let ray = base.normalize();
+    let ray = (base - eye).normalize();
     let lateral = |u: Vector3<f64>| (u - ray * ((1.0 - LATERAL_RAY_WEIGHT) * u.dot(&ray))).norm();
     let mut lo = [f64::INFINITY; 64];
     let mut count = 0usize;
