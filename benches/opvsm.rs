@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use divan::Bencher;
 use teabud::cloud::{Point, VoxelFilter, voxel};
-use teabud::pose::init::{Init, initial_sets};
+use teabud::pose::init::{Geodesic, Init, initial_sets};
 use teabud::pose::loss::{LossEvaluator, loss};
 use teabud::pose::pca::principal_axes;
 use teabud::pose::{PoseEstimator, PoseParams};
@@ -64,11 +64,19 @@ fn voxel_filter_raw(b: Bencher) {
 #[divan::bench]
 fn init_geodesic(b: Bencher) {
     let cs = clouds();
+    let mut geo = Geodesic::default();
     let mut i = 0;
     b.bench_local(|| {
         i = (i + 1) % cs.len();
         let c = &cs[i].1;
-        initial_sets(c, &principal_axes(c), 3, Init::Geodesic, [0.0, -1.0, 0.0])
+        initial_sets(
+            c,
+            &principal_axes(c),
+            3,
+            Init::Geodesic,
+            [0.0, -1.0, 0.0],
+            &mut geo,
+        )
     });
 }
 

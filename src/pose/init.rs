@@ -42,13 +42,14 @@ const V0_FRACTION: f64 = 0.35;
 const FAR_SHARE: f64 = 0.3;
 
 /// The initial sets for a cloud of at least n + 1 distinct points; `up` is world-up in the
-/// camera frame (or zero), see [`Geodesic::start`].
+/// camera frame (or zero), see [`Geodesic::start`]; `geo` is scratch.
 pub fn initial_sets(
     cloud: &[Point],
     axes: &Axes,
     n: usize,
     init: Init,
     up: [f64; 3],
+    geo: &mut Geodesic,
 ) -> heapless::Vec<VertexIndices, MAX_STARTS> {
     let mut out = heapless::Vec::new();
     let z = cloud.len();
@@ -63,15 +64,14 @@ pub fn initial_sets(
         }
         Init::Tips => tips_starts(cloud, axes, n, &mut out),
         Init::Geodesic => {
-            let mut g = Geodesic::default();
-            if let Some(v) = g.start(cloud, n, up) {
+            if let Some(v) = geo.start(cloud, n, up) {
                 let _ = out.push(v);
             } else {
                 tips_starts(cloud, axes, n, &mut out);
             }
         }
         Init::Multi => {
-            if let Some(v) = Geodesic::default().start(cloud, n, up) {
+            if let Some(v) = geo.start(cloud, n, up) {
                 let _ = out.push(v);
             }
             tips_starts(cloud, axes, n, &mut out);
@@ -89,6 +89,9 @@ const GRAPH_RADIUS_M: f32 = 0.005;
 /// Geodesic distances on the cloud's neighbour graph, with buffers reused.
 #[derive(Debug, Default, Clone)]
 pub struct Geodesic {
+    order: Vec<u32>,
+    pairs: Vec<(u32, u32, f32)>,
+    fill: Vec<u32>,
     offsets: Vec<u32>,
     edges: Vec<(u32, f32)>,
     dist: Vec<[f32; GEO_TIPS]>,
@@ -96,20 +99,51 @@ pub struct Geodesic {
 }
 
 impl Geodesic {
+    /// The neighbour graph in compressed rows: a sweep over the points sorted by x finds the
+    /// pairs within the radius without testing all pairs.
     fn build(&mut self, cloud: &[Point]) {
-        let r2 = GRAPH_RADIUS_M * GRAPH_RADIUS_M;
-        self.offsets.clear();
-        self.edges.clear();
-        for p in cloud {
-            self.offsets.push(self.edges.len() as u32);
-            for (j, q) in cloud.iter().enumerate() {
+        let r = GRAPH_RADIUS_M;
+        self.order.clear();
+        self.order.extend(0..cloud.len() as u32);
+        self.order.sort_unstable_by(|&a, &b| {
+            cloud[a as usize][0]
+                .total_cmp(&cloud[b as usize][0])
+                .then(a.cmp(&b))
+        });
+        self.pairs.clear();
+        for (a, &i) in self.order.iter().enumerate() {
+            let p = &cloud[i as usize];
+            for &j in &self.order[a + 1..] {
+                let q = &cloud[j as usize];
+                if q[0] - p[0] > r {
+                    break;
+                }
                 let d = dist2(p, q);
-                if d <= r2 && d > 0.0 {
-                    self.edges.push((j as u32, d.sqrt()));
+                if d <= r * r && d > 0.0 {
+                    self.pairs.push((i, j, d.sqrt()));
                 }
             }
         }
-        self.offsets.push(self.edges.len() as u32);
+        self.offsets.clear();
+        self.offsets.resize(cloud.len() + 1, 0);
+        for &(i, j, _) in &self.pairs {
+            self.offsets[i as usize + 1] += 1;
+            self.offsets[j as usize + 1] += 1;
+        }
+        for k in 1..self.offsets.len() {
+            self.offsets[k] += self.offsets[k - 1];
+        }
+        self.edges.clear();
+        self.edges
+            .resize(self.offsets[cloud.len()] as usize, (0, 0.0));
+        self.fill.clear();
+        self.fill.extend_from_slice(&self.offsets[..cloud.len()]);
+        for &(i, j, d) in &self.pairs {
+            self.edges[self.fill[i as usize] as usize] = (j, d);
+            self.fill[i as usize] += 1;
+            self.edges[self.fill[j as usize] as usize] = (i, d);
+            self.fill[j as usize] += 1;
+        }
     }
 
     /// Dijkstra from `src` into slot `slot` of `dist` (infinity where unreachable).

@@ -70,7 +70,7 @@ impl Default for PoseParams {
         Self {
             method: Method::Opvsm,
             n: 3,
-            k: 12,
+            k: 8,
             max_iterations: 20_000,
             budget: Duration::from_millis(50),
             voxel_cell: voxel::PAPER_CELL,
@@ -168,6 +168,7 @@ pub struct PoseEstimator {
     searcher: Searcher,
     owners: Vec<u8>,
     scratch: Vec<Point>,
+    geodesic: init::Geodesic,
 }
 
 impl PoseParams {
@@ -299,7 +300,14 @@ impl PoseEstimator {
                     max_iterations: params.max_iterations,
                     deadline: Some(deadline),
                 };
-                let starts = init::initial_sets(cloud, &axes, params.n, params.init, params.up);
+                let starts = init::initial_sets(
+                    cloud,
+                    &axes,
+                    params.n,
+                    params.init,
+                    params.up,
+                    &mut self.geodesic,
+                );
                 let mut best: Option<search::SearchOutcome> = None;
                 let mut stop = Stop::Converged;
                 for s in &starts {
