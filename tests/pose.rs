@@ -57,19 +57,40 @@ fn search_never_raises_the_loss_and_vertices_are_cloud_points() {
 }
 
 #[test]
-fn estimate_vertices_are_input_points_and_cap_holds() {
+fn estimate_vertices_are_cloud_points_and_cap_holds() {
     let mut e = PoseEstimator::new();
-    for i in 0..10 {
-        let c = cloud(i);
+    let noisy = CloudSynthParams {
+        noise_mm: 2.5,
+        ..CloudSynthParams::default()
+    };
+    let mut denoised = 0;
+    for i in 0..16 {
+        // Half at 1 mm (raw points searched), half at 2.5 mm (most of them denoised).
+        let c = if i % 2 == 0 {
+            cloud(i)
+        } else {
+            generate_one(11, i, &noisy)
+        };
         let r = e.estimate(&c.points, &unbounded()).unwrap();
-        assert!(r.points_used <= 800);
+        assert!(r.points_used <= 800 && e.used_cloud().len() == r.points_used);
         assert_eq!(r.vertices.len(), 4);
+        denoised += r.denoised as usize;
         for v in &r.vertices {
-            assert!(c.points.contains(v), "vertex {v:?} is not an input point");
+            assert!(
+                e.used_cloud().contains(v),
+                "vertex {v:?} is not a point of the searched cloud"
+            );
+            if !r.denoised {
+                assert!(c.points.contains(v), "vertex {v:?} is not an input point");
+            }
         }
         let m = r.pose.rotation.matrix();
         assert!((m.determinant() - 1.0).abs() < 1e-9);
     }
+    assert!(
+        (1..16).contains(&denoised),
+        "denoising should apply to some clouds, not all: {denoised}"
+    );
 }
 
 #[test]
@@ -100,9 +121,16 @@ fn shuffled_and_translated_clouds_give_the_same_pose() {
             .iter()
             .map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]])
             .collect();
+        // The automatic denoising is a threshold on an estimate that rounding moves by a few
+        // per cent: off here, and tested with translation below.
+        let raw = PoseParams {
+            denoise: None,
+            ..unbounded()
+        };
+        let a = e.estimate(&c.points, &raw).unwrap();
         let moved_view = PoseParams {
             viewpoint: t.map(|c| c as f64),
-            ..unbounded()
+            ..raw
         };
         let d = e.estimate(&tr, &moved_view).unwrap();
         for (va, vd) in a.vertices.iter().zip(&d.vertices) {
@@ -252,4 +280,55 @@ fn accuracy_on_synthetic_clouds_beats_baselines() {
     eprintln!("correct % (pca, paper, shipped): {pct:?}");
     assert!(pct[2] >= 65.0, "OPVSM correct {pct:?}");
     assert!(pct[2] > pct[0] + 30.0 && pct[2] > pct[1] + 30.0, "{pct:?}");
+}
+
+#[test]
+fn denoised_poses_follow_a_translation() {
+    // Noisy clouds, always denoised. A median over depths quantised to 1 mm changes by a
+    // whole unit when rounding moves one ray across a cell or the radius, and the discrete
+    // search can follow it: measured up to 2.5 mm and 8.6 degrees on these clouds. The bound
+    // is well inside the correctness bounds (5 mm, 15 degrees), not exactness.
+    let noisy = CloudSynthParams {
+        noise_mm: 2.5,
+        ..CloudSynthParams::default()
+    };
+    let always = PoseParams {
+        denoise: Some(teabud::pose::Denoise {
+            threshold: 0.0,
+            ..Default::default()
+        }),
+        ..unbounded()
+    };
+    let mut e = PoseEstimator::new();
+    let mut worst = (0.0f64, 0.0f64);
+    for i in 0..8 {
+        let c = generate_one(12, i, &noisy);
+        let a = e.estimate(&c.points, &always).unwrap();
+        let t = [0.125f32, -0.0625, 0.25];
+        let tr: Vec<Point> = c
+            .points
+            .iter()
+            .map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]])
+            .collect();
+        let d = e
+            .estimate(
+                &tr,
+                &PoseParams {
+                    viewpoint: t.map(|c| c as f64),
+                    ..always
+                },
+            )
+            .unwrap();
+        assert!(a.denoised && d.denoised);
+        let mut moved = a.pose;
+        moved.origin += nalgebra::Vector3::new(t[0] as f64, t[1] as f64, t[2] as f64);
+        let dev = Deviation::between(&d.pose, &moved);
+        worst = (worst.0.max(dev.origin_m), worst.1.max(dev.z_deg));
+    }
+    eprintln!(
+        "worst translation change: {:.2} mm, {:.2} deg",
+        worst.0 * 1e3,
+        worst.1
+    );
+    assert!(worst.0 < 3e-3 && worst.1 < 10.0, "{worst:?}");
 }

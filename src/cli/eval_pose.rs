@@ -42,7 +42,7 @@ fn variant(name: &str, base: &PoseArgs) -> anyhow::Result<PoseParams> {
         // The command line's settings (the shipped defaults unless overridden).
         "opvsm" => {}
         // The paper: equal-spacing start, roles as initialised, its frame.
-        "opvsm-paper" => (p.init, p.refine) = (Init::Paper, Refine::Off),
+        "opvsm-paper" => (p.init, p.refine, p.denoise) = (Init::Paper, Refine::Off, None),
         "opvsm-axis" => (p.init, p.refine) = (Init::Axis, Refine::Off),
         "opvsm-tips" => (p.init, p.refine) = (Init::Tips, Refine::Off),
         "opvsm-geo" => (p.init, p.refine) = (Init::Geodesic, Refine::Off),

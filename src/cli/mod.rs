@@ -12,7 +12,7 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand};
 use teabud::pose::init::Init;
 use teabud::pose::refine::Refine;
-use teabud::pose::{Method, PoseParams};
+use teabud::pose::{Denoise, Method, PoseParams};
 
 #[derive(Parser)]
 #[command(
@@ -73,6 +73,13 @@ pub struct PoseArgs {
     /// "0,0,0" for none.
     #[arg(long, default_value = "0,-1,0", value_parser = parse_vec3)]
     up: [f32; 3],
+    /// Depth denoising (a median along the rays, radius in mm) of clouds noisier than
+    /// `--denoise-threshold-mm`; 0 turns it off.
+    #[arg(long = "denoise-mm", default_value_t = 1.5)]
+    denoise_mm: f32,
+    /// Denoise only clouds whose estimated depth noise exceeds this (mm); 0: every cloud.
+    #[arg(long = "denoise-threshold-mm", default_value_t = 1.5)]
+    denoise_threshold_mm: f32,
     /// Camera centre "x,y,z" in the cloud's frame (metres): the origin for camera-frame
     /// clouds; the refinement discounts depth noise along the rays from it.
     #[arg(long, default_value = "0,0,0", value_parser = parse_vec3)]
@@ -87,8 +94,14 @@ impl PoseArgs {
                 self.budget_ms
             );
         }
+        let denoise = (self.denoise_mm != 0.0).then(|| Denoise {
+            radius: self.denoise_mm / 1e3,
+            threshold: self.denoise_threshold_mm / 1e3,
+            ..Denoise::default()
+        });
         let p = PoseParams {
             method,
+            denoise,
             n: self.n,
             k: self.k,
             max_iterations: self.max_iterations,

@@ -88,6 +88,7 @@ pub fn estimate_json(e: &Estimate, method: Method) -> serde_json::Value {
         "method": method,
         "points_in": e.points_in,
         "points_used": e.points_used,
+        "denoised": e.denoised,
         "voxel_cell": e.voxel.cell,
         "vertices": e.vertices.iter().collect::<Vec<_>>(),
         "origin": v3(&e.pose.origin),

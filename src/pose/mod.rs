@@ -33,11 +33,37 @@ pub enum Method {
     Pca,
 }
 
+/// The depth denoising step before the voxel filter ([`crate::cloud::denoise::RayMedian`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Denoise {
+    /// Lateral radius of the ray median, metres.
+    pub radius: f32,
+    /// Range gate: rays farther apart in range do not mix, metres.
+    pub gate: f32,
+    /// Denoise only clouds whose estimated depth noise (mean absolute change the filter would
+    /// make) exceeds this, metres; 0 denoises every cloud.
+    pub threshold: f32,
+}
+
+impl Default for Denoise {
+    /// Measured on the synthetic clouds: at 1 mm noise the filter gains nothing and almost no
+    /// cloud crosses the threshold; at 2 mm it lifts the correct rate from 66 to 80 %.
+    fn default() -> Self {
+        Self {
+            radius: 0.0015,
+            gate: 0.01,
+            threshold: 0.0015,
+        }
+    }
+}
+
 /// Parameters of [`PoseEstimator::estimate`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PoseParams {
     /// Estimator.
     pub method: Method,
+    /// Depth denoising of noisy clouds before the voxel filter (None: never).
+    pub denoise: Option<Denoise>,
     /// Graph size n: vertices v0..vn (BL1 = 3, BL2 = 4).
     pub n: usize,
     /// Neighbours tried per query vertex.
@@ -69,6 +95,7 @@ impl Default for PoseParams {
     fn default() -> Self {
         Self {
             method: Method::Opvsm,
+            denoise: Some(Denoise::default()),
             n: 3,
             k: 8,
             max_iterations: 20_000,
@@ -138,6 +165,8 @@ pub struct Estimate {
     pub points_in: usize,
     /// Points handed to the search (after the voxel filter and cap).
     pub points_used: usize,
+    /// Whether the cloud was denoised (its estimated depth noise was over the threshold).
+    pub denoised: bool,
     /// What the voxel filter did.
     pub voxel: VoxelOutcome,
     /// The searched vertices v0..vn (cloud points); empty for the PCA baseline.
@@ -169,6 +198,8 @@ pub struct PoseEstimator {
     owners: Vec<u8>,
     scratch: Vec<Point>,
     geodesic: init::Geodesic,
+    denoiser: crate::cloud::denoise::RayMedian,
+    denoised: Vec<Point>,
 }
 
 impl PoseParams {
@@ -195,6 +226,17 @@ impl PoseParams {
                 "max_points = {} (must be >= n + 1)",
                 self.max_points
             ));
+        }
+        if let Some(d) = self.denoise {
+            if !(d.radius > 0.0 && d.radius.is_finite() && d.gate > 0.0 && d.gate.is_finite()) {
+                bad.push(format!(
+                    "denoise radius {} and gate {} (must be > 0)",
+                    d.radius, d.gate
+                ));
+            }
+            if !(d.threshold >= 0.0 && d.threshold.is_finite()) {
+                bad.push(format!("denoise threshold {} (must be >= 0)", d.threshold));
+            }
         }
         if !self.viewpoint.iter().all(|c| c.is_finite()) {
             bad.push(format!("viewpoint = {:?} (must be finite)", self.viewpoint));
@@ -249,6 +291,23 @@ impl PoseEstimator {
                 need,
             });
         }
+        let mut denoised = false;
+        let points = match params.denoise {
+            Some(d) => {
+                let eye = params.viewpoint.map(|c| c as f32);
+                let (_, used) = self.denoiser.filter_if_noisy(
+                    points,
+                    eye,
+                    d.radius,
+                    d.gate,
+                    d.threshold,
+                    &mut self.denoised,
+                );
+                denoised = used;
+                if used { &self.denoised[..] } else { points }
+            }
+            None => points,
+        };
         let voxel = self.voxel.filter_capped(
             points,
             params.voxel_cell,
@@ -277,6 +336,7 @@ impl PoseEstimator {
         let mut est = Estimate {
             points_in: points.len(),
             points_used: cloud.len(),
+            denoised,
             voxel,
             vertices: heapless::Vec::new(),
             pose: Pose::from_axes(axes.centroid, axes.axes[0], axes.axes[2]).expect("unit axis"),
