@@ -123,9 +123,12 @@ impl RayMedian {
         self.filter_if_noisy(points, eye, radius, gate, 0.0, out);
     }
 
-    /// Filters into `out` (same order, same length) and returns the mean absolute change of
-    /// range (metres) and whether it exceeded `threshold`. Every point counts, so the answer
-    /// does not depend on the order of the points.
+    /// Estimates the depth noise and, when it exceeds `threshold` (metres), filters into
+    /// `out` (same order, same length). Returns the estimate and whether `out` was written.
+    ///
+    /// The estimate is the mean absolute change of range the filter makes to one ray per
+    /// angular cell (the first by the ray's own coordinates), so it is cheap and does not
+    /// depend on the order of the points.
     pub fn filter_if_noisy(
         &mut self,
         points: &[Point],
@@ -135,23 +138,34 @@ impl RayMedian {
         threshold: f32,
         out: &mut Vec<Point>,
     ) -> (f32, bool) {
-        out.clear();
-        out.extend_from_slice(points);
         if !self.prepare(points, eye, radius) {
             return (0.0, false);
         }
         let (mut sum, mut n) = (0.0f64, 0usize);
+        let mut last = u64::MAX;
+        for k in 0..self.keyed.len() {
+            let (key, i) = self.keyed[k];
+            if key != last {
+                last = key;
+                sum += (self.median_range(i as usize, radius, gate) - self.rays[i as usize][2])
+                    .abs() as f64;
+                n += 1;
+            }
+        }
+        let noise = (sum / n.max(1) as f64) as f32;
+        if noise <= threshold {
+            return (noise, false);
+        }
+        out.clear();
+        out.extend_from_slice(points);
         for (i, o) in out.iter_mut().enumerate() {
             let r = self.rays[i];
             if r[2].is_finite() {
                 let z = self.median_range(i, radius, gate);
-                sum += (z - r[2]).abs() as f64;
-                n += 1;
                 *o = [r[0] * z + eye[0], r[1] * z + eye[1], z + eye[2]];
             }
         }
-        let noise = (sum / n.max(1) as f64) as f32;
-        (noise, noise > threshold)
+        (noise, true)
     }
 }
 
@@ -183,11 +197,12 @@ mod tests {
         let mut again = Vec::new();
         let (noise, used) = f.filter_if_noisy(&pts, [0.0; 3], 0.0015, 0.01, 0.002, &mut again);
         assert!((0.0007..0.0013).contains(&noise), "{noise}");
-        assert!(!used && again == out);
+        assert!(!used);
         assert!(
             f.filter_if_noisy(&pts, [0.0; 3], 0.0015, 0.01, 0.0005, &mut again)
                 .1
         );
+        assert_eq!(again, out);
         assert_eq!(out.len(), pts.len());
         let err = |c: &[Point]| c.iter().map(|p| (p[2] - 0.3).abs()).sum::<f32>() / c.len() as f32;
         assert!(
