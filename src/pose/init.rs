@@ -188,12 +188,6 @@ impl Geodesic {
         self.build(cloud);
         self.dist.clear();
         self.dist.resize(cloud.len(), [f32::INFINITY; GEO_TIPS]);
-        // Seed: the point with the most neighbours lies in the main component.
-        let seed = (0..cloud.len())
-            .max_by_key(|&i| (self.offsets[i + 1] - self.offsets[i], std::cmp::Reverse(i)))
-            .unwrap_or(0) as u32;
-        self.run(seed, 0);
-        let reach = |d: &[f32; GEO_TIPS], s: usize| d[s].is_finite();
         let far = |dist: &[[f32; GEO_TIPS]], score: &dyn Fn(&[f32; GEO_TIPS]) -> f32| {
             let mut best = (f32::NEG_INFINITY, u32::MAX);
             for (i, d) in dist.iter().enumerate() {
@@ -204,29 +198,54 @@ impl Geodesic {
             }
             best.1
         };
-        let mut tips = VertexIndices::new();
-        let rooted = up.iter().any(|&c| c != 0.0);
-        let t0 = if rooted {
-            // The lowest reachable point along `up`: the stem's end.
-            let h = |i: usize| {
-                let p = cloud[i];
-                p[0] as f64 * up[0] + p[1] as f64 * up[1] + p[2] as f64 * up[2]
-            };
-            (0..cloud.len())
-                .filter(|&i| reach(&self.dist[i], 0))
-                .min_by(|&a, &b| h(a).total_cmp(&h(b)))
-                .map(|i| i as u32)
-                .unwrap_or(u32::MAX)
-        } else {
-            far(&self.dist, &|d| {
-                if reach(d, 0) { d[0] } else { f32::NEG_INFINITY }
-            })
+        let height = |i: usize| {
+            let p = cloud[i];
+            p[0] as f64 * up[0] + p[1] as f64 * up[1] + p[2] as f64 * up[2]
         };
-        if t0 == u32::MAX {
-            return None;
+        let lowest = |ok: &dyn Fn(usize) -> bool| {
+            (0..cloud.len())
+                .filter(|&i| ok(i))
+                .min_by(|&a, &b| height(a).total_cmp(&height(b)).then(a.cmp(&b)))
+        };
+        let rooted = up.iter().any(|&c| c != 0.0);
+        let reached = |dist: &[[f32; GEO_TIPS]]| dist.iter().filter(|d| d[0].is_finite()).count();
+        // The first tip, with slot 0 holding the distances from it.
+        let mut t0 = u32::MAX;
+        if rooted {
+            // The lowest point along `up`: the stem's end, if it is in the main component.
+            if let Some(i) = lowest(&|_| true) {
+                self.run(i as u32, 0);
+                if 2 * reached(&self.dist) >= cloud.len() {
+                    t0 = i as u32;
+                }
+            }
         }
+        if t0 == u32::MAX {
+            // The point with the most neighbours lies in the main component.
+            let seed = (0..cloud.len())
+                .max_by_key(|&i| (self.offsets[i + 1] - self.offsets[i], std::cmp::Reverse(i)))
+                .unwrap_or(0) as u32;
+            self.run(seed, 0);
+            let pick = if rooted {
+                let dist = &self.dist;
+                lowest(&|i| dist[i][0].is_finite()).map(|i| i as u32)
+            } else {
+                Some(far(&self.dist, &|d| {
+                    if d[0].is_finite() {
+                        d[0]
+                    } else {
+                        f32::NEG_INFINITY
+                    }
+                }))
+            };
+            t0 = pick?;
+            if t0 == u32::MAX {
+                return None;
+            }
+            self.run(t0, 0);
+        }
+        let mut tips = VertexIndices::new();
         let _ = tips.push(t0);
-        self.run(t0, 0);
         while tips.len() < n {
             let k = tips.len();
             let t = far(&self.dist, &|d| {
