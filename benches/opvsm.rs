@@ -1,6 +1,8 @@
-//! Micro-benchmarks of the pose core on 800-point clouds (the paper's cap).
+//! Micro-benchmarks of the pose core (the paper's cap is 800 points).
 //!
-//! `cargo bench --bench opvsm`. The optimised loss (`loss_fast`: the search's incremental
+//! `cargo bench --bench opvsm`. `estimate_default` is the whole estimate on raw synthetic
+//! clouds at 0.2-0.25 m (denoising check, voxel filter: 230-620 points searched);
+//! `estimate_800_points` the estimate on clouds of exactly 800 points. The optimised loss (`loss_fast`: the search's incremental
 //! evaluator) runs beside the plain full recompute (`loss_full`) on the same candidates.
 
 use std::time::Duration;
@@ -46,6 +48,39 @@ fn estimate_default(b: Bencher) {
     b.bench_local(|| {
         i = (i + 1) % cs.len();
         e.estimate(&cs[i].0, &params).unwrap()
+    });
+}
+
+/// The yardstick: OPVSM (start, search, stem choice, refinement) on clouds of exactly
+/// 800 points (a seeded random subset of each raw cloud; voxel filter and denoising off, so
+/// the 800 points are what is searched).
+#[divan::bench(sample_count = 200)]
+fn estimate_800_points(b: Bencher) {
+    use rand::SeedableRng;
+    use rand::seq::SliceRandom;
+    let cs: Vec<Vec<Point>> = clouds()
+        .into_iter()
+        .filter(|(raw, _)| raw.len() >= 800)
+        .enumerate()
+        .map(|(i, (mut raw, _))| {
+            raw.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(i as u64));
+            raw.truncate(800);
+            raw
+        })
+        .collect();
+    let params = PoseParams {
+        budget: Duration::from_secs(10),
+        voxel_cell: [1e-7; 3],
+        denoise: None,
+        ..Default::default()
+    };
+    let mut e = PoseEstimator::new();
+    let mut i = 0;
+    b.bench_local(|| {
+        i = (i + 1) % cs.len();
+        let r = e.estimate(&cs[i], &params).unwrap();
+        assert_eq!(r.points_used, 800);
+        r
     });
 }
 

@@ -5,10 +5,12 @@
 //! searched vertices are not changed by any refinement, so the paper's loss of the result
 //! stays what `teabud loss` reports; only the frame is re-estimated from the cloud.
 //!
-//! - [`Refine::Junction`] (default): a robust line through the stem's points (re-selected
-//!   three times around the current line, below v0), then the bifurcation on that line where
-//!   the bud's and the leaf's points leave it. On the synthetic clouds it halves the median Z
-//!   error and lifts the correct rate by ~20 points (`teabud eval-pose`, see README).
+//! - [`Refine::Junction`] (default): the stem's direction as the densest thin ray from its
+//!   end, a line through the stem's points (re-selected three times around the current line,
+//!   below v0, the spread along the viewing ray down-weighted), then the bifurcation on that
+//!   line where the bud's and the leaf's points leave it. On the held-out synthetic clouds it
+//!   takes the median Z error from 8.3 to 2.3 degrees and the correct rate from 60 to 87 %
+//!   (`docs/pose.md`).
 //! - [`Refine::StemAxis`], [`Refine::Stem`]: a line through the points the loss gives to the
 //!   stem (v1 and e0); measured worse than no refinement (those sets mix in the bud's and
 //!   leaf's points near v0), kept for comparison.
