@@ -134,15 +134,38 @@ fn d2(a: &Point, b: &Point) -> f32 {
 /// adds its distance to that owner's sums. Element index: vertex i -> i, edge j -> n + 1 + j.
 #[inline]
 fn assign(accs: &mut [Acc], n: usize, dv2: f32, iv: usize, de2: f32, je: usize) {
-    let dv = dv2.sqrt();
-    if de2.is_finite() {
-        let de = de2.sqrt();
-        if de < dv - TIE_TOLERANCE {
-            accs[n + 1 + je].add(de);
-            return;
+    if edge_wins(dv2, de2) {
+        accs[n + 1 + je].add(de2.sqrt());
+    } else {
+        accs[iv].add(dv2.sqrt());
+    }
+}
+
+/// The ownership rule: the nearest edge owns the point only when it beats the nearest vertex
+/// by more than the tie tolerance (squared distances in, compared as distances).
+#[inline]
+fn edge_wins(dv2: f32, de2: f32) -> bool {
+    de2.is_finite() && de2.sqrt() < dv2.sqrt() - TIE_TOLERANCE
+}
+
+/// The nearest vertex and the nearest edge of `p` (squared distances, lowest index on ties).
+#[inline]
+fn nearest(p: &Point, vertices: &[Point], edges: &[Edge]) -> (f32, usize, f32, usize) {
+    let (mut dv2, mut iv) = (f32::INFINITY, 0);
+    for (i, v) in vertices.iter().enumerate() {
+        let d = d2(p, v);
+        if d < dv2 {
+            (dv2, iv) = (d, i);
         }
     }
-    accs[iv].add(dv);
+    let (mut de2, mut je) = (f32::INFINITY, 0);
+    for (j, e) in edges.iter().enumerate() {
+        let d = e.dist2_inside(p);
+        if d < de2 {
+            (de2, je) = (d, j);
+        }
+    }
+    (dv2, iv, de2, je)
 }
 
 /// The structural penalty eta (eq. 7) of a vertex set: (eta_angle, eta_length).
@@ -245,20 +268,7 @@ pub fn loss(points: &[Point], vertices: &[Point]) -> Result<LossParts, LossError
     }
     let mut accs = [Acc::default(); 2 * MAX_VERTICES];
     for p in points {
-        let (mut dv2, mut iv) = (f32::INFINITY, 0);
-        for (i, v) in vertices.iter().enumerate() {
-            let d = d2(p, v);
-            if d < dv2 {
-                (dv2, iv) = (d, i);
-            }
-        }
-        let (mut de2, mut je) = (f32::INFINITY, 0);
-        for (j, e) in edges.iter().enumerate() {
-            let d = e.dist2_inside(p);
-            if d < de2 {
-                (de2, je) = (d, j);
-            }
-        }
+        let (dv2, iv, de2, je) = nearest(p, vertices, &edges);
         assign(&mut accs, n, dv2, iv, de2, je);
     }
     let (ea, el) = eta(vertices);
@@ -286,22 +296,8 @@ pub fn owners(points: &[Point], vertices: &[Point], out: &mut Vec<u8>) {
         .collect();
     out.clear();
     for p in points {
-        let (mut dv2, mut iv) = (f32::INFINITY, 0);
-        for (i, v) in vertices.iter().enumerate() {
-            let d = d2(p, v);
-            if d < dv2 {
-                (dv2, iv) = (d, i);
-            }
-        }
-        let (mut de2, mut je) = (f32::INFINITY, 0);
-        for (j, e) in edges.iter().enumerate() {
-            let d = e.dist2_inside(p);
-            if d < de2 {
-                (de2, je) = (d, j);
-            }
-        }
-        let edge_wins = de2.is_finite() && de2.sqrt() < dv2.sqrt() - TIE_TOLERANCE;
-        out.push(if edge_wins {
+        let (dv2, iv, de2, je) = nearest(p, vertices, &edges);
+        out.push(if edge_wins(dv2, de2) {
             (n + 1 + je) as u8
         } else {
             iv as u8
