@@ -278,8 +278,8 @@ fn accuracy_on_synthetic_clouds_beats_baselines() {
     }
     let pct = correct.map(|c| 100.0 * c as f64 / n as f64);
     eprintln!("correct % (pca, paper, shipped): {pct:?}");
-    assert!(pct[2] >= 65.0, "OPVSM correct {pct:?}");
-    assert!(pct[2] > pct[0] + 30.0 && pct[2] > pct[1] + 30.0, "{pct:?}");
+    assert!(pct[2] >= 85.0, "OPVSM correct {pct:?}");
+    assert!(pct[2] > pct[0] + 50.0 && pct[2] > pct[1] + 50.0, "{pct:?}");
 }
 
 #[test]

@@ -61,7 +61,7 @@ pub struct PoseArgs {
     voxel: [f32; 3],
     /// Initial vertex sets: `paper` (equal spacing), or ours: `geodesic` (default), `axis`,
     /// `tips`.
-    #[arg(long, value_enum, default_value_t = Init::Geodesic)]
+    #[arg(long, value_enum, default_value_t = Init::Hypotheses)]
     init: Init,
     /// Refinement after the search: `off` (default) is the paper's frame.
     #[arg(long, value_enum, default_value_t = Refine::Junction)]

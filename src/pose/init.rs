@@ -4,7 +4,7 @@
 //! local optima from that start. [`Init::Paper`] reproduces it (points at equal index
 //! spacing in the cloud's canonical voxel order). [`Init::Axis`] is ours: it places the graph
 //! along the cloud's principal axis, v1 at one extreme, the bud and leaf vertices at the far
-//! extremes spread across the second axis, v0 on the axis between; it runs once for each
+//! extremes fanned towards the second axis, v0 on the axis between; it runs once for each
 //! orientation of the axis (the stem may be at either end) and the lower final loss wins.
 
 use super::pca::Axes;
@@ -30,6 +30,10 @@ pub enum Init {
     Geodesic,
     /// Ours: every start above (geodesic, tips, axis both ways); the lowest final loss wins.
     Multi,
+    /// Ours: four hypotheses (geodesic rooted at the lowest point, geodesic unrooted, tips,
+    /// axis), each searched and refined to a pose; the pose whose stem is best supported by
+    /// the cloud wins ([`crate::pose::refine::stem_support`]). Handled by the estimator.
+    Hypotheses,
 }
 
 /// Most initial sets one search may get.
@@ -38,8 +42,6 @@ pub const MAX_STARTS: usize = 6;
 const GEO_TIPS: usize = 4;
 /// Fraction of the axis extent, from the stem end, where v0 starts.
 const V0_FRACTION: f64 = 0.35;
-/// Share of the axis extent, at the far end, where bud and leaf vertices start.
-const FAR_SHARE: f64 = 0.3;
 
 /// The initial sets for a cloud of at least n + 1 distinct points; `up` is world-up in the
 /// camera frame (or zero), see [`Geodesic::start`]; `geo` is scratch.
@@ -63,6 +65,8 @@ pub fn initial_sets(
             }
         }
         Init::Tips => tips_starts(cloud, axes, n, &mut out),
+        // The estimator runs the hypotheses one by one; alone, this is the geodesic start.
+        Init::Hypotheses => return initial_sets(cloud, axes, n, Init::Geodesic, up, geo),
         Init::Geodesic => {
             if let Some(v) = geo.start(cloud, n, up) {
                 let _ = out.push(v);
@@ -345,23 +349,24 @@ fn axis_start(cloud: &[Point], axes: &Axes, n: usize, sign: f64) -> VertexIndice
     let mut v = VertexIndices::new();
     let _ = v.push(0); // v0, set below
     let _ = v.push(imin);
-    // Bud and leaf vertices: the far end's points ranked across the second axis.
-    let mut far: Vec<(f64, u32)> = cloud
-        .iter()
-        .enumerate()
-        .filter(|(_, p)| proj(p, &a1) >= smax - FAR_SHARE * range)
-        .map(|(i, p)| (proj(p, &a2), i as u32))
-        .collect();
-    far.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    // Bud and leaf vertices: the extremes in directions fanned from the axis towards the
+    // second axis (+-45 degrees for BL1), an argmax that rounding cannot reorder.
     let leaves = n - 1;
     for j in 0..leaves {
-        let r = if leaves == 1 {
-            far.len() / 2
+        let th = if leaves == 1 {
+            0.0
         } else {
-            j * (far.len() - 1) / (leaves - 1)
+            (-45.0 + 90.0 * j as f64 / (leaves - 1) as f64).to_radians()
         };
-        let i = pick_free(cloud, &v, far.get(r).map(|x| x.1).unwrap_or(0));
-        let _ = v.push(i);
+        let d = a1 * th.cos() + a2 * th.sin();
+        let mut best = (f64::NEG_INFINITY, 0u32);
+        for (i, p) in cloud.iter().enumerate() {
+            let s = proj(p, &d);
+            if s > best.0 && !v.contains(&(i as u32)) {
+                best = (s, i as u32);
+            }
+        }
+        let _ = v.push(best.1);
     }
     // v0 on the axis between the stem end and the far end.
     let t = smin + V0_FRACTION * range;
@@ -372,15 +377,6 @@ fn axis_start(cloud: &[Point], axes: &Axes, n: usize, sign: f64) -> VertexIndice
     ];
     v[0] = nearest_free(cloud, &v[1..], &target);
     v
-}
-
-/// `want`, or the point nearest to it that is not already a vertex.
-fn pick_free(cloud: &[Point], taken: &[u32], want: u32) -> u32 {
-    if taken.contains(&want) {
-        nearest_free(cloud, taken, &cloud[want as usize])
-    } else {
-        want
-    }
 }
 
 fn nearest_free(cloud: &[Point], taken: &[u32], target: &Point) -> u32 {

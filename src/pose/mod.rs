@@ -102,7 +102,7 @@ impl Default for PoseParams {
             budget: Duration::from_millis(50),
             voxel_cell: voxel::PAPER_CELL,
             max_points: voxel::PAPER_CAP,
-            init: init::Init::Geodesic,
+            init: init::Init::Hypotheses,
             refine: refine::Refine::Junction,
             picking_distance: 0.005,
             up: [0.0, -1.0, 0.0],
@@ -258,7 +258,76 @@ impl PoseParams {
     }
 }
 
+/// One hypothesis carried to the end: searched vertices, their loss, the refined pose.
+struct Fit {
+    vertices: heapless::Vec<Point, MAX_VERTICES>,
+    loss: f64,
+    stop: Stop,
+    pose: Pose,
+}
+
 impl PoseEstimator {
+    /// Start(s) of one kind, the search, the stem choice and the refinement.
+    #[allow(clippy::too_many_arguments)]
+    fn fit(
+        &mut self,
+        cloud: &[Point],
+        axes: &pca::Axes,
+        params: &PoseParams,
+        start: init::Init,
+        up: [f64; 3],
+        deadline: Instant,
+        est: &mut Estimate,
+    ) -> Fit {
+        let limits = SearchLimits {
+            k: params.k,
+            max_iterations: params.max_iterations,
+            deadline: Some(deadline),
+        };
+        let starts = init::initial_sets(cloud, axes, params.n, start, up, &mut self.geodesic);
+        let mut best: Option<search::SearchOutcome> = None;
+        let mut stop = Stop::Converged;
+        for s in &starts {
+            let o = self.searcher.search(cloud, s, &limits, est.iterations);
+            est.iterations += o.iterations;
+            est.searches += 1;
+            let cut = o.stop != Stop::Converged;
+            if cut {
+                stop = o.stop;
+            }
+            if best.as_ref().is_none_or(|b| o.loss < b.loss) {
+                best = Some(o);
+            }
+            if cut {
+                break;
+            }
+        }
+        let best = best.expect("at least one initial set");
+        let mut vertices: heapless::Vec<Point, MAX_VERTICES> =
+            best.vertices.iter().map(|&i| cloud[i as usize]).collect();
+        if start != init::Init::Paper {
+            let rooted = start == init::Init::Geodesic && up.iter().any(|&c| c != 0.0);
+            let weight = if rooted { ROOTED_STEM_WEIGHT } else { 1.0 };
+            refine::stem_first(cloud, &mut vertices, up, weight, &mut self.owners);
+        }
+        let paper = Pose::from_vertices(&vertices).unwrap_or(est.pose);
+        let pose = refine::refine(
+            cloud,
+            &vertices,
+            paper,
+            params.refine,
+            params.viewpoint,
+            &mut self.owners,
+            &mut self.scratch,
+        );
+        Fit {
+            vertices,
+            loss: best.loss,
+            stop,
+            pose,
+        }
+    }
+
     /// An estimator with empty buffers.
     pub fn new() -> Self {
         Self::default()
@@ -332,7 +401,9 @@ impl PoseEstimator {
                 spread_m: spread(1),
             });
         }
-        let cloud = &self.cloud;
+        // Taken out for the estimate so the hypotheses can borrow the other buffers mutably.
+        let owned = std::mem::take(&mut self.cloud);
+        let cloud: &[Point] = &owned;
         let mut est = Estimate {
             points_in: points.len(),
             points_used: cloud.len(),
@@ -355,67 +426,48 @@ impl PoseEstimator {
                 }
             }
             Method::Opvsm => {
-                let limits = SearchLimits {
-                    k: params.k,
-                    max_iterations: params.max_iterations,
-                    deadline: Some(deadline),
+                let single = [(params.init, params.up)];
+                let hypotheses: &[(init::Init, [f64; 3])] = if params.init == init::Init::Hypotheses
+                {
+                    &[
+                        (init::Init::Geodesic, params.up),
+                        (init::Init::Geodesic, [0.0; 3]),
+                        (init::Init::Tips, params.up),
+                        (init::Init::Axis, params.up),
+                    ]
+                } else {
+                    &single
                 };
-                let starts = init::initial_sets(
-                    cloud,
-                    &axes,
-                    params.n,
-                    params.init,
-                    params.up,
-                    &mut self.geodesic,
-                );
-                let mut best: Option<search::SearchOutcome> = None;
-                let mut stop = Stop::Converged;
-                for s in &starts {
-                    let o = self.searcher.search(cloud, s, &limits, est.iterations);
-                    est.iterations += o.iterations;
-                    est.searches += 1;
-                    if o.stop != Stop::Converged {
-                        stop = o.stop;
-                    }
-                    let cut = o.stop != Stop::Converged;
-                    if best.as_ref().is_none_or(|b| o.loss < b.loss) {
-                        best = Some(o);
+                let mut best: Option<(f64, Fit)> = None;
+                for &(start, up) in hypotheses {
+                    let fit = self.fit(cloud, &axes, params, start, up, deadline, &mut est);
+                    let score = if hypotheses.len() > 1 {
+                        refine::stem_support(cloud, &fit.pose, params.up)
+                    } else {
+                        0.0
+                    };
+                    let cut = fit.stop != Stop::Converged;
+                    if best.as_ref().is_none_or(|b| score > b.0) {
+                        best = Some((score, fit));
                     }
                     if cut {
+                        est.stop = Some(best.as_ref().expect("just set").1.stop);
+                        est.truncated = true;
                         break;
                     }
                 }
-                let best = best.expect("at least one initial set");
-                est.vertices = best.vertices.iter().map(|&i| cloud[i as usize]).collect();
-                let rooted =
-                    params.init == init::Init::Geodesic && params.up.iter().any(|&c| c != 0.0);
-                if params.init != init::Init::Paper {
-                    let bonus = if rooted { ROOTED_STEM_WEIGHT } else { 1.0 };
-                    refine::stem_first(
-                        cloud,
-                        &mut est.vertices,
-                        params.up,
-                        bonus,
-                        &mut self.owners,
-                    );
+                let (_, fit) = best.expect("at least one hypothesis");
+                est.vertices = fit.vertices;
+                est.loss = Some(fit.loss);
+                est.pose = fit.pose;
+                if !est.truncated {
+                    est.stop = Some(fit.stop);
                 }
-                est.loss = Some(best.loss);
-                est.stop = Some(stop);
-                est.truncated = stop != Stop::Converged;
-                let paper = Pose::from_vertices(&est.vertices).unwrap_or(est.pose);
-                est.pose = refine::refine(
-                    cloud,
-                    &est.vertices,
-                    paper,
-                    params.refine,
-                    params.viewpoint,
-                    &mut self.owners,
-                    &mut self.scratch,
-                );
             }
         }
         est.picking_point = est.pose.picking_point(params.picking_distance);
         est.elapsed = start.elapsed();
+        self.cloud = owned;
         Ok(est)
     }
 }

@@ -329,3 +329,41 @@ fn junction(
     };
     Pose::from_axes(origin, dir, paper.x()).unwrap_or(paper)
 }
+
+/// Stem support window below the origin, and the radii of the stem core and the ring around
+/// it, metres.
+const SUPPORT_WINDOW_M: (f64, f64) = (0.002, 0.012);
+const SUPPORT_CORE_M: f64 = 0.002;
+const SUPPORT_RING_M: f64 = 0.006;
+const SUPPORT_RAMP_M: f64 = 0.0005;
+
+/// How well the cloud supports `pose` as a bud on a stem: below the origin, along -Z, a stem
+/// puts points in a 2 mm core and (nearly) none in the ring 2-6 mm around it; a pose whose
+/// "stem" is a leaf or a bud has the ring full. Score: (core - ring) / (core + ring + 1),
+/// in -1..1, plus the cosine between Z and `up` (shoots grow upwards; zero `up`: no term).
+pub fn stem_support(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> f64 {
+    let (o, z) = (pose.origin, pose.z());
+    let (mut core, mut ring) = (0.0f64, 0.0f64);
+    // Soft membership (a 0.5 mm ramp at every border), so that a point moved by rounding
+    // cannot flip the choice between two hypotheses.
+    let ramp = |x: f64| (x / SUPPORT_RAMP_M + 0.5).clamp(0.0, 1.0);
+    for p in cloud {
+        let w = vec3(p) - o;
+        let s = -w.dot(&z);
+        let along = ramp(s - SUPPORT_WINDOW_M.0) * ramp(SUPPORT_WINDOW_M.1 - s);
+        if along == 0.0 {
+            continue;
+        }
+        let d = (w + z * s).norm();
+        let c = ramp(SUPPORT_CORE_M - d);
+        core += along * c;
+        ring += along * (1.0 - c) * ramp(SUPPORT_RING_M - d);
+    }
+    let up = Vector3::from(up);
+    let upward = if up.norm() > 0.0 {
+        z.dot(&up.normalize())
+    } else {
+        0.0
+    };
+    (core - ring) / (core + ring + 1.0) + upward
+}
