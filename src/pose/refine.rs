@@ -172,8 +172,8 @@ const BELOW_V0_M: f64 = 0.002;
 /// The bifurcation height is this low quantile of the off-stem points' heights...
 const JUNCTION_QUANTILE: f64 = 0.05;
 /// ...less this: off-stem points start a little above the bifurcation (the bud and the
-/// petiole need a few millimetres to leave the 3.5 mm band).
-const JUNCTION_BIAS_M: f64 = 0.002;
+/// petiole need a few millimetres to leave the 3 mm band; measured best 2.5-3 mm).
+const JUNCTION_BIAS_M: f64 = 0.00275;
 
 /// Depth noise of a D4xx lies along the viewing ray and is several times the lateral error,
 /// so the stem line is fitted with the ray component of the spread shrunk by this factor
