@@ -30,9 +30,10 @@ pub enum Init {
     Geodesic,
     /// Ours: every start above (geodesic, tips, axis both ways); the lowest final loss wins.
     Multi,
-    /// Ours: four hypotheses (geodesic rooted at the lowest point, geodesic unrooted, tips,
-    /// axis), each searched and refined to a pose; the pose whose stem is best supported by
-    /// the cloud wins ([`crate::pose::refine::stem_support`]). Handled by the estimator.
+    /// Ours: up to four hypotheses (geodesic rooted at the lowest point, geodesic unrooted,
+    /// tips, axis), each searched and refined to a pose, tried in that order until one's stem
+    /// is confidently supported by the cloud; the best supported wins
+    /// ([`crate::pose::refine::stem_support`]). Handled by the estimator.
     Hypotheses,
 }
 
@@ -93,6 +94,8 @@ const GRAPH_RADIUS_M: f32 = 0.005;
 /// Geodesic distances on the cloud's neighbour graph, with buffers reused.
 #[derive(Debug, Default, Clone)]
 pub struct Geodesic {
+    /// Fingerprint of the cloud the graph was built for.
+    built: Option<u64>,
     order: Vec<u32>,
     pairs: Vec<(u32, u32, f32)>,
     fill: Vec<u32>,
@@ -100,6 +103,17 @@ pub struct Geodesic {
     edges: Vec<(u32, f32)>,
     dist: Vec<[f32; GEO_TIPS]>,
     heap: std::collections::BinaryHeap<std::cmp::Reverse<(u32, u32)>>,
+}
+
+/// A hash of every coordinate's bits (FNV-1a over 32-bit words): tells a cloud from another.
+fn fingerprint(cloud: &[Point]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64 ^ cloud.len() as u64;
+    for p in cloud {
+        for c in p {
+            h = (h ^ c.to_bits() as u64).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
 }
 
 impl Geodesic {
@@ -189,7 +203,12 @@ impl Geodesic {
         if n > GEO_TIPS || cloud.len() < n + 1 {
             return None;
         }
-        self.build(cloud);
+        // Starts on the same cloud (the estimator's hypotheses) share one graph.
+        let print = fingerprint(cloud);
+        if self.built != Some(print) {
+            self.build(cloud);
+            self.built = Some(print);
+        }
         self.dist.clear();
         self.dist.resize(cloud.len(), [f32::INFINITY; GEO_TIPS]);
         let far = |dist: &[[f32; GEO_TIPS]], score: &dyn Fn(&[f32; GEO_TIPS]) -> f32| {

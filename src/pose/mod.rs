@@ -155,6 +155,11 @@ pub enum EstimateError {
 /// and up cues must overcome (measured: 85.5 -> 88.5 % correct on the tuning set).
 const ROOTED_STEM_WEIGHT: f64 = 0.5;
 
+/// Stem support (see [`refine::stem_support`], -2..2) at which a hypothesis is accepted
+/// without trying the next. Measured on the tuning sets: from 1.0 to 1.4 the accuracy of
+/// trying all four is kept and the median time falls from 5.5 to about 2.1 ms.
+const CONFIDENT_STEM_SUPPORT: f64 = 1.2;
+
 /// Spread (metres, one standard deviation) under which a cloud is degenerate.
 const DEGENERATE_SPREAD_M: f64 = 1e-4;
 
@@ -453,6 +458,11 @@ impl PoseEstimator {
                     if cut {
                         est.stop = Some(best.as_ref().expect("just set").1.stop);
                         est.truncated = true;
+                        break;
+                    }
+                    // A well-supported stem ends the search for hypotheses: most clouds need
+                    // only the first (and the median time stays near one search).
+                    if best.as_ref().is_some_and(|b| b.0 >= CONFIDENT_STEM_SUPPORT) {
                         break;
                     }
                 }
