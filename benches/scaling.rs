@@ -246,7 +246,7 @@ fn main() {
     );
     let rs = measure("shipped", &base, &dense);
     let fs = report(
-        "OPVSM as shipped (geodesic start, stem choice, junction refinement)",
+        "OPVSM as shipped (start hypotheses, stem choice, junction refinement)",
         &rs,
         &mut csv,
     );
