@@ -2,10 +2,11 @@
 //!
 //! The paper "selects vertices from the pointcloud at equal spacing" and loses its 10 % to
 //! local optima from that start. [`Init::Paper`] reproduces it (points at equal index
-//! spacing in the cloud's canonical voxel order). [`Init::Axis`] is ours: it places the graph
-//! along the cloud's principal axis, v1 at one extreme, the bud and leaf vertices at the far
-//! extremes fanned towards the second axis, v0 on the axis between; it runs once for each
-//! orientation of the axis (the stem may be at either end) and the lower final loss wins.
+//! spacing in the cloud's canonical voxel order). The others are ours, measured in
+//! `docs/pose.md`: [`Init::Geodesic`] (the best single start), [`Init::Tips`], [`Init::Axis`],
+//! and the estimator's [`Init::Hypotheses`] over them (the default). Every start is a
+//! function of the point set alone (ties broken by coordinates or canonical index), so
+//! shuffled clouds start alike.
 
 use super::pca::Axes;
 use super::search::VertexIndices;

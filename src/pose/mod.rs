@@ -1,5 +1,7 @@
-//! Pose estimation of one bud from its cloud: the voxel filter and cap, then OPVSM (or the
-//! PCA baseline), then an optional refinement, then the frame and picking point.
+//! Pose estimation of one bud from its cloud: depth denoising of noisy clouds, the voxel
+//! filter and cap, then OPVSM from one or more starts (or the PCA baseline), the choice of the
+//! stem arm, the refinement, and the frame and picking point. `docs/pose.md` has the why and
+//! the measurements.
 //!
 //! Pure: plain data in, plain data out. The only clock read is the deadline check of the
 //! anytime search.
@@ -46,8 +48,8 @@ pub struct Denoise {
 }
 
 impl Default for Denoise {
-    /// Measured on the synthetic clouds: at 1 mm noise the filter gains nothing and almost no
-    /// cloud crosses the threshold; at 2 mm it lifts the correct rate from 66 to 80 %.
+    /// Measured on the held-out synthetic clouds: at 2 mm noise it lifts the correct rate from
+    /// 72 to 87 %; at 1 mm few clouds cross the threshold.
     fn default() -> Self {
         Self {
             radius: 0.0015,
@@ -68,9 +70,10 @@ pub struct PoseParams {
     pub n: usize,
     /// Neighbours tried per query vertex.
     pub k: usize,
-    /// Iteration limit T over all restarts.
+    /// Iteration limit T over all starts and hypotheses.
     pub max_iterations: usize,
-    /// Time budget of voxel filter + search; the best result so far is returned at it.
+    /// Time budget of the whole estimate; at it the search stops and the best result so far is
+    /// returned, marked truncated.
     pub budget: Duration,
     /// Voxel grid, metres (x, y, z).
     pub voxel_cell: [f32; 3],
@@ -174,7 +177,8 @@ pub struct Estimate {
     pub denoised: bool,
     /// What the voxel filter did.
     pub voxel: VoxelOutcome,
-    /// The searched vertices v0..vn (cloud points); empty for the PCA baseline.
+    /// The searched vertices v0..vn (points of the searched cloud: input points unless the
+    /// cloud was denoised); empty for the PCA baseline.
     pub vertices: heapless::Vec<Point, MAX_VERTICES>,
     /// The pose (after refinement when on).
     pub pose: Pose,
@@ -182,15 +186,15 @@ pub struct Estimate {
     pub picking_point: Vector3<f64>,
     /// The paper's loss of `vertices` on the used cloud (None for PCA).
     pub loss: Option<f64>,
-    /// Loss evaluations over all restarts.
+    /// Loss evaluations over all searches.
     pub iterations: usize,
-    /// Searches run (1 + restarts).
+    /// Searches run (over the starts of every hypothesis tried).
     pub searches: usize,
     /// Why the search stopped (None for PCA).
     pub stop: Option<Stop>,
     /// True when the time budget or the iteration limit cut the search short.
     pub truncated: bool,
-    /// Time of voxel filter + search + refinement.
+    /// Time of the whole estimate: denoising, voxel filter, searches, refinement.
     pub elapsed: Duration,
 }
 

@@ -38,7 +38,15 @@ pub fn principal_axes(points: &[Point]) -> Axes {
     let e = SymmetricEigen::new(m);
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| e.eigenvalues[b].total_cmp(&e.eigenvalues[a]));
-    let axis = |i: usize| -> Vector3<f64> { e.eigenvectors.column(order[i]).into() };
+    // Eigenvector signs are arbitrary, and rounding (a shuffled cloud) could flip them: make
+    // each axis's largest component positive.
+    let axis = |i: usize| -> Vector3<f64> {
+        let v: Vector3<f64> = e.eigenvectors.column(order[i]).into();
+        let big = (0..3)
+            .max_by(|&a, &b| v[a].abs().total_cmp(&v[b].abs()))
+            .unwrap_or(0);
+        if v[big] < 0.0 { -v } else { v }
+    };
     Axes {
         centroid: c,
         variances: [0, 1, 2].map(|i| e.eigenvalues[order[i]].max(0.0)),
