@@ -117,6 +117,7 @@ fn report(name: &str, runs: &[Run], csv: &mut String) -> (f64, f64) {
     let (a1, b1, r1) = power_fit(&xs, &ts);
     let (a2, b2, rr2) = power_fit(&its, &ts);
     let (a3, r3) = prop_fit(&xs, &its);
+    let (a4, b4, r4) = power_fit(&xs, &its);
     println!(
         "F1 time(s) = a x^b:     a = {a1:.3e}  b = {b1:.3}  R2 = {r1:.4}   (paper: 1.71e-6, 1.889, 0.9992)"
     );
@@ -126,6 +127,7 @@ fn report(name: &str, runs: &[Run], csv: &mut String) -> (f64, f64) {
     println!(
         "F3 iterations = a x:    a = {a3:.3}              R2 = {r3:.4}   (paper: 6.375, 0.9995)"
     );
+    println!("   iterations = a x^b:  a = {a4:.3e}  b = {b4:.3}  R2 = {r4:.4}");
     (a1, b1)
 }
 

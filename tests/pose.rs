@@ -238,7 +238,14 @@ fn bad_clouds_give_clear_errors_or_answers() {
 #[test]
 fn bl2_graph_size_runs() {
     let mut e = PoseEstimator::new();
-    for init in [Init::Paper, Init::Axis, Init::Tips, Init::Geodesic] {
+    for init in [
+        Init::Paper,
+        Init::Axis,
+        Init::Tips,
+        Init::Geodesic,
+        Init::Multi,
+        Init::Hypotheses,
+    ] {
         let p = PoseParams {
             n: 4,
             init,
