@@ -80,6 +80,10 @@ pub struct PoseArgs {
     /// Denoise only clouds whose estimated depth noise exceeds this (mm); 0: every cloud.
     #[arg(long = "denoise-threshold-mm", default_value_t = 1.5)]
     denoise_threshold_mm: f32,
+    /// Depth of the stem's axis behind its visible surface, mm: the refined origin is moved
+    /// this far away from the camera (0: keep it on the surface line).
+    #[arg(long = "stem-axis-depth-mm", default_value_t = 1.1)]
+    stem_axis_depth_mm: f64,
     /// Camera centre "x,y,z" in the cloud's frame (metres): the origin for camera-frame
     /// clouds; the refinement discounts depth noise along the rays from it.
     #[arg(long, default_value = "0,0,0", value_parser = parse_vec3)]
@@ -113,6 +117,7 @@ impl PoseArgs {
             picking_distance: self.picking_mm / 1e3,
             up: self.up.map(|c| c as f64),
             viewpoint: self.viewpoint.map(|c| c as f64),
+            stem_axis_depth: self.stem_axis_depth_mm / 1e3,
         };
         p.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(p)

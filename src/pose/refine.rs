@@ -367,3 +367,20 @@ pub fn stem_support(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> f64 {
     };
     (core - ring) / (core + ring + 1.0) + upward
 }
+
+/// Moves the origin `depth` metres away from the camera at `eye`, across Z: from the line
+/// through the stem's visible surface to its axis, where the true bifurcation lies.
+pub fn onto_axis(pose: Pose, eye: [f64; 3], depth: f64) -> Pose {
+    let z = pose.z();
+    let view = pose.origin - Vector3::from(eye);
+    let back = view - z * view.dot(&z);
+    let norm = back.norm();
+    if depth > 0.0 && norm > 1e-9 {
+        Pose {
+            origin: pose.origin + back * (depth / norm),
+            ..pose
+        }
+    } else {
+        pose
+    }
+}
