@@ -49,7 +49,7 @@ pub struct Denoise {
 
 impl Default for Denoise {
     /// Measured on the held-out synthetic clouds: at 2 mm noise it lifts the correct rate from
-    /// 72 to 87 %; at 1 mm few clouds cross the threshold.
+    /// 73 to 87 %; at 1 mm few clouds cross the threshold.
     fn default() -> Self {
         Self {
             radius: 0.0015,
