@@ -117,7 +117,8 @@ const UP_PRIOR_OFFSET: f64 = 1.2;
 /// blade); and shoots grow upwards, so the stem leaves v0 downwards. `up` is world-up in the
 /// camera frame (from the hand-eye calibration; image-up `[0, -1, 0]` when unknown); a zero
 /// `up` leaves thinness alone to decide. Score per arm: points per metre x
-/// (1.2 + cos(angle to up)); the lowest is the stem.
+/// (1.2 + cos(angle to up)), times `v1_weight` for the search's own v1 (below 1 favours the
+/// start's choice); the lowest is the stem.
 pub fn stem_first(
     cloud: &[Point],
     vertices: &mut [Point],
@@ -382,5 +383,56 @@ pub fn onto_axis(pose: Pose, eye: [f64; 3], depth: f64) -> Pose {
         }
     } else {
         pose
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose(origin: [f64; 3], z: [f64; 3]) -> Pose {
+        Pose::from_axes(Vector3::from(origin), Vector3::from(z), Vector3::z()).unwrap()
+    }
+
+    #[test]
+    fn stem_support_prefers_a_thin_stem_below_the_origin() {
+        // A 1 mm-thick stem from y = 0 down to y = +15 mm (image down), and a 20 mm wide blade
+        // from y = 0 up to y = -30 mm, at 0.3 m.
+        let mut cloud = Vec::new();
+        for i in 0..30 {
+            for k in -1..=1 {
+                cloud.push([k as f32 * 0.0004, i as f32 * 0.0005, 0.3]);
+            }
+        }
+        for i in 0..30 {
+            for k in -10..=10 {
+                cloud.push([k as f32 * 0.001, -(i as f32) * 0.001, 0.3]);
+            }
+        }
+        let up = [0.0, -1.0, 0.0];
+        let right = stem_support(&cloud, &pose([0.0, 0.0, 0.3], [0.0, -1.0, 0.0]), up);
+        let upside_down = stem_support(&cloud, &pose([0.0, 0.0, 0.3], [0.0, 1.0, 0.0]), up);
+        assert!(right > 1.5, "{right}");
+        assert!(upside_down < 0.0, "{upside_down}");
+        // Without the up prior, the stem still wins on thinness.
+        let right0 = stem_support(&cloud, &pose([0.0, 0.0, 0.3], [0.0, -1.0, 0.0]), [0.0; 3]);
+        let wrong0 = stem_support(&cloud, &pose([0.0, 0.0, 0.3], [0.0, 1.0, 0.0]), [0.0; 3]);
+        assert!(right0 > wrong0 + 1.0, "{right0} vs {wrong0}");
+    }
+
+    #[test]
+    fn onto_axis_moves_away_from_the_camera_across_the_stem() {
+        // Z along image-up, origin in front of the camera: moved 1 mm further in depth.
+        let p = pose([0.01, 0.0, 0.3], [0.0, -1.0, 0.0]);
+        let q = onto_axis(p, [0.0; 3], 0.001);
+        let d = q.origin - p.origin;
+        assert!((d.norm() - 0.001).abs() < 1e-12);
+        assert!(
+            d.dot(&p.z()).abs() < 1e-12,
+            "stays at the same height on the stem"
+        );
+        assert!(d.dot(&p.origin) > 0.0, "away from the camera");
+        assert_eq!(q.rotation, p.rotation);
+        assert_eq!(onto_axis(p, [0.0; 3], 0.0), p);
     }
 }
