@@ -306,7 +306,18 @@ impl PoseEstimator {
             max_iterations: params.max_iterations,
             deadline: Some(deadline),
         };
-        let starts = init::initial_sets(cloud, axes, params.n, start, up, &mut self.geodesic);
+        let mut starts = init::initial_sets(cloud, axes, params.n, start, up, &mut self.geodesic);
+        if starts.is_empty() {
+            // Never seen (every start handles n + 1 distinct points), but never a panic either.
+            starts = init::initial_sets(
+                cloud,
+                axes,
+                params.n,
+                init::Init::Paper,
+                up,
+                &mut self.geodesic,
+            );
+        }
         let mut best: Option<search::SearchOutcome> = None;
         let mut stop = Stop::Converged;
         for s in &starts {
