@@ -27,7 +27,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Estimate the pose of the bud in one cloud (voxel filter + OPVSM or PCA).
+    /// Estimate the pose of the bud in one cloud (denoising, voxel filter, OPVSM or PCA).
     Pose(pose_cmd::PoseCmd),
     /// Report the paper's loss, term by term, of a given vertex set on a cloud as given.
     Loss(loss_cmd::LossCmd),
@@ -47,10 +47,11 @@ pub struct PoseArgs {
     /// Neighbours tried per query vertex.
     #[arg(long, default_value_t = PoseParams::default().k)]
     k: usize,
-    /// Iteration limit T (loss evaluations over all restarts).
+    /// Iteration limit T (loss evaluations over all starts).
     #[arg(long = "max-iterations", default_value_t = PoseParams::default().max_iterations)]
     max_iterations: usize,
-    /// Time budget of voxel filter + search, milliseconds.
+    /// Time budget of the estimate, milliseconds: at it the best pose so far is returned,
+    /// marked truncated.
     #[arg(long = "budget-ms", default_value_t = PoseParams::default().budget.as_secs_f64() * 1e3)]
     budget_ms: f64,
     /// Most points handed to the search (the grid grows until the cloud fits).
@@ -59,8 +60,8 @@ pub struct PoseArgs {
     /// Voxel cell "X,Y,Z" in metres.
     #[arg(long, default_value = "0.002,0.002,0.001", value_parser = parse_vec3)]
     voxel: [f32; 3],
-    /// Initial vertex sets: `paper` (equal spacing), or ours: `geodesic` (default), `axis`,
-    /// `tips`.
+    /// Start(s) of the search: `hypotheses` (default: up to four starts, the best-supported
+    /// stem wins), `geodesic`, `tips`, `axis`, `multi`, or the paper's `paper`.
     #[arg(long, value_enum, default_value_t = Init::Hypotheses)]
     init: Init,
     /// Refinement after the search: `off` (default) is the paper's frame.

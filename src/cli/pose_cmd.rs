@@ -20,8 +20,8 @@ pub struct PoseCmd {
     #[arg(long)]
     json: bool,
     /// Write the searched cloud as PLY, each point coloured by the graph element that owns
-    /// it (v0 white, stem red, bud green, leaf blue; edges lighter), the vertices as large
-    /// yellow clusters: for looking at a fit in any PLY viewer.
+    /// it (v0 white, stem red, bud green, leaf blue; edges lighter), each vertex marked by a
+    /// small yellow cross: for looking at a fit in any PLY viewer.
     #[arg(long = "save-ply", value_name = "OUT.ply")]
     save_ply: Option<PathBuf>,
     #[command(flatten)]
