@@ -63,6 +63,8 @@ pub struct Summary {
     pub origin_mm: (f64, f64),
     /// Median plane (X axis) error, degrees.
     pub plane_deg_median: f64,
+    /// Share of the correct poses whose X points to the true side, percent.
+    pub x_side_pct: f64,
     /// Median and 99th percentile of the time per cloud, ms.
     pub time_ms: (f64, f64),
     /// Median points handed to the search.
@@ -113,6 +115,11 @@ pub fn summarise(method: &str, trials: &[Trial]) -> Summary {
         z_deg: (percentile(&z, 0.5), percentile(&z, 0.9)),
         origin_mm: (percentile(&o, 0.5), percentile(&o, 0.9)),
         plane_deg_median: percentile(&pl, 0.5),
+        x_side_pct: {
+            let correct: Vec<&Deviation> = ok.iter().filter(|d| d.correct()).collect();
+            100.0 * correct.iter().filter(|d| d.x_same_side).count() as f64
+                / correct.len().max(1) as f64
+        },
         time_ms: (percentile(&t, 0.5), percentile(&t, 0.99)),
         points_used_median: percentile(&pts, 0.5),
         truncated: trials.iter().filter(|t| t.truncated).count(),

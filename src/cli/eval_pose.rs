@@ -126,19 +126,20 @@ impl EvalPoseCmd {
         }
         println!("{} clouds from {}", clouds.len(), self.dir.display());
         println!(
-            "{:<16} {:>8} {:>15} {:>17} {:>10} {:>15} {:>7} {:>5}",
+            "{:<16} {:>8} {:>15} {:>17} {:>10} {:>7} {:>15} {:>7} {:>5}",
             "method",
             "correct",
             "Z deg med/p90",
             "origin mm med/p90",
             "plane med",
+            "X side",
             "time ms med/p99",
             "points",
             "cut"
         );
         for s in &summaries {
             println!(
-                "{:<16} {:>7.1}% {:>7.2} /{:>6.2} {:>8.2} /{:>7.2} {:>10.2} {:>7.3} /{:>6.3} {:>7.0} {:>5}",
+                "{:<16} {:>7.1}% {:>7.2} /{:>6.2} {:>8.2} /{:>7.2} {:>10.2} {:>6.0}% {:>7.3} /{:>6.3} {:>7.0} {:>5}",
                 s.method,
                 s.correct_pct,
                 s.z_deg.0,
@@ -146,6 +147,7 @@ impl EvalPoseCmd {
                 s.origin_mm.0,
                 s.origin_mm.1,
                 s.plane_deg_median,
+                s.x_side_pct,
                 s.time_ms.0,
                 s.time_ms.1,
                 s.points_used_median,
@@ -153,7 +155,8 @@ impl EvalPoseCmd {
             );
         }
         println!(
-            "correct: Z error <= 15 deg and origin error <= 5 mm; failed estimates count as wrong"
+            "correct: Z error <= 15 deg and origin error <= 5 mm; failed estimates count as wrong; \
+             X side: share of the correct poses whose X (bud-leaf plane normal) points to the true side"
         );
         Ok(ExitCode::SUCCESS)
     }

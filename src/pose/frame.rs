@@ -83,6 +83,8 @@ pub struct Deviation {
     pub origin_m: f64,
     /// Angle between the X axes as lines (sign-free), degrees.
     pub plane_deg: f64,
+    /// Whether X points to the same side as the true X (the leaf on the same side).
+    pub x_same_side: bool,
 }
 
 /// Z-axis error bound of a correct pose, degrees.
@@ -98,6 +100,7 @@ impl Deviation {
             z_deg: ang(est.z().dot(&truth.z())),
             origin_m: (est.origin - truth.origin).norm(),
             plane_deg: ang(est.x().dot(&truth.x()).abs()),
+            x_same_side: est.x().dot(&truth.x()) > 0.0,
         }
     }
 
