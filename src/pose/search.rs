@@ -137,14 +137,19 @@ impl Searcher {
             points
                 .iter()
                 .enumerate()
-                .filter(|(i, _)| !idx.contains(&(*i as u32)))
                 .map(|(i, p)| (dist2(p, &c), i as u32)),
         );
-        let cmp = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-        if self.neighbours.len() > k {
-            self.neighbours.select_nth_unstable_by(k - 1, cmp);
-            self.neighbours.truncate(k);
+        // The vertices themselves go last: cheaper than filtering every point against them.
+        for &v in idx {
+            self.neighbours[v as usize].0 = f32::INFINITY;
         }
+        let free = points.len() - idx.len();
+        let cmp = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        let keep = k.min(free);
+        if keep < self.neighbours.len() && keep > 0 {
+            self.neighbours.select_nth_unstable_by(keep - 1, cmp);
+        }
+        self.neighbours.truncate(keep);
         self.neighbours.sort_unstable_by(cmp);
     }
 }
