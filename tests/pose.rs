@@ -12,6 +12,14 @@ fn cloud(i: u64) -> teabud::source::synth::clouds::SynthCloud {
     generate_one(11, i, &CloudSynthParams::default())
 }
 
+/// The points moved by `t` (rounded to f32, as a real change of frame would be).
+fn translated(points: &[Point], t: [f32; 3]) -> Vec<Point> {
+    points
+        .iter()
+        .map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]])
+        .collect()
+}
+
 fn unbounded() -> PoseParams {
     // Correctness tests must not depend on the machine's speed.
     PoseParams {
@@ -116,11 +124,7 @@ fn shuffled_and_translated_clouds_give_the_same_pose() {
         // a point across one of the refinement's thresholds: the searched vertices must be the
         // same points, the pose the same within a fraction of the correctness bounds.
         let t = [0.125f32, -0.0625, 0.25];
-        let tr: Vec<Point> = c
-            .points
-            .iter()
-            .map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]])
-            .collect();
+        let tr = translated(&c.points, t);
         // The automatic denoising is a threshold on an estimate that rounding moves by a few
         // per cent: off here, and tested with translation below.
         let raw = PoseParams {
@@ -312,11 +316,7 @@ fn denoised_poses_follow_a_translation() {
         let c = generate_one(12, i, &noisy);
         let a = e.estimate(&c.points, &always).unwrap();
         let t = [0.125f32, -0.0625, 0.25];
-        let tr: Vec<Point> = c
-            .points
-            .iter()
-            .map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]])
-            .collect();
+        let tr = translated(&c.points, t);
         let d = e
             .estimate(
                 &tr,
