@@ -176,6 +176,31 @@ fn synth_is_deterministic_and_eval_pose_reads_it() {
 }
 
 #[test]
+fn pictures_of_the_fit() {
+    let d = tempfile::tempdir().unwrap();
+    let (svg, ply_out) = (d.path().join("fit.svg"), d.path().join("fit.ply"));
+    let o = teabud(&[
+        "pose",
+        &sample(),
+        "--save-svg",
+        svg.to_str().unwrap(),
+        "--save-ply",
+        ply_out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&svg).unwrap();
+    assert!(text.starts_with("<svg") && text.trim_end().ends_with("</svg>"));
+    assert!(text.matches("<circle").count() > 100, "points drawn");
+    let cloud = teabud::cloud::ply::read(&ply_out).unwrap();
+    // The searched cloud plus a 12-point cross per vertex.
+    let v = json(&teabud(&["pose", &sample(), "--json"]));
+    assert_eq!(
+        cloud.len() as u64,
+        v["points_used"].as_u64().unwrap() + 4 * 12
+    );
+}
+
+#[test]
 fn errors_name_the_file_and_exit_nonzero() {
     let d = tempfile::tempdir().unwrap();
     let bad = d.path().join("broken.ply");

@@ -4,6 +4,7 @@
 mod eval_pose;
 mod loss_cmd;
 mod pose_cmd;
+mod svg;
 mod synth;
 
 use std::process::ExitCode;

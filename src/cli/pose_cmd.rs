@@ -24,24 +24,12 @@ pub struct PoseCmd {
     /// small yellow cross: for looking at a fit in any PLY viewer.
     #[arg(long = "save-ply", value_name = "OUT.ply")]
     save_ply: Option<PathBuf>,
+    /// Write a picture of the fit as SVG: the searched cloud seen through the camera,
+    /// coloured by owner, with the graph, the pose axes and the picking point.
+    #[arg(long = "save-svg", value_name = "OUT.svg")]
+    save_svg: Option<PathBuf>,
     #[command(flatten)]
     pose: PoseArgs,
-}
-
-/// Colours of the graph elements: vertex v_i, then edge j lighter.
-const VERTEX_RGB: [[u8; 3]; 8] = [
-    [255, 255, 255],
-    [220, 40, 40],
-    [40, 180, 60],
-    [50, 90, 230],
-    [200, 60, 200],
-    [230, 150, 30],
-    [30, 200, 200],
-    [150, 150, 150],
-];
-
-fn lighter(c: [u8; 3]) -> [u8; 3] {
-    c.map(|v| v / 2 + 100)
 }
 
 /// The searched cloud coloured by owner, plus a small yellow cross at each vertex.
@@ -50,22 +38,7 @@ fn fit_picture(
     e: &Estimate,
 ) -> (Vec<teabud::cloud::Point>, Vec<[u8; 3]>) {
     let mut pts = cloud.to_vec();
-    let mut rgb = Vec::with_capacity(pts.len());
-    if e.vertices.is_empty() {
-        rgb.resize(pts.len(), [180, 180, 180]);
-        return (pts, rgb);
-    }
-    let n = e.vertices.len() - 1;
-    let mut owners = Vec::new();
-    teabud::pose::loss::owners(cloud, &e.vertices, &mut owners);
-    rgb.extend(owners.iter().map(|&o| {
-        let o = o as usize;
-        if o <= n {
-            VERTEX_RGB[o]
-        } else {
-            lighter(VERTEX_RGB[o - n])
-        }
-    }));
+    let mut rgb = super::svg::owner_colours(cloud, e);
     for v in &e.vertices {
         for k in 0..3 {
             for step in [-2.0f32, -1.0, 1.0, 2.0] {
@@ -115,6 +88,14 @@ impl PoseCmd {
         if let Some(out) = &self.save_ply {
             let (pts, rgb) = fit_picture(estimator.used_cloud(), &est);
             ply::write(out, &pts, Some(&rgb), ply::WriteFormat::BinaryLe)?;
+        }
+        if let Some(out) = &self.save_svg {
+            let title = format!("teabud pose {}", self.cloud.display());
+            std::fs::write(
+                out,
+                super::svg::fit_svg(estimator.used_cloud(), &est, &title),
+            )
+            .with_context(|| format!("writing {}", out.display()))?;
         }
         if self.json {
             println!("{}", estimate_json(&est, self.method));
