@@ -139,26 +139,22 @@ fn loss_full(b: Bencher) {
 /// One candidate evaluation for v2, the search's incremental evaluator.
 #[divan::bench]
 fn loss_fast(b: Bencher) {
-    let cs = clouds();
-    let c = &cs[0].1;
-    let (verts, cands) = candidates(c);
-    let mut ev = LossEvaluator::new();
-    ev.prepare(c, &verts, 2);
-    let mut j = 0;
-    b.bench_local(|| {
-        j = (j + 1) % cands.len();
-        ev.eval(c, cands[j])
-    });
+    fast_eval(b, 2);
 }
 
 /// One candidate evaluation for v0 (all edges move), the incremental evaluator.
 #[divan::bench]
 fn loss_fast_v0(b: Bencher) {
+    fast_eval(b, 0);
+}
+
+/// Candidate evaluations with vertex `q` moving, through the incremental evaluator.
+fn fast_eval(b: Bencher, q: usize) {
     let cs = clouds();
     let c = &cs[0].1;
     let (verts, cands) = candidates(c);
     let mut ev = LossEvaluator::new();
-    ev.prepare(c, &verts, 0);
+    ev.prepare(c, &verts, q);
     let mut j = 0;
     b.bench_local(|| {
         j = (j + 1) % cands.len();

@@ -454,7 +454,7 @@ impl PoseEstimator {
         };
         match params.method {
             Method::Pca => {
-                if let Some(p) = pca::pca_pose(cloud) {
+                if let Some(p) = pca::pca_pose_with(cloud, &axes) {
                     est.pose = p;
                 }
             }

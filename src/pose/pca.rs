@@ -56,7 +56,11 @@ pub fn principal_axes(points: &[Point]) -> Axes {
 
 /// The PCA baseline pose of `points` (at least 3 points, not collinear).
 pub fn pca_pose(points: &[Point]) -> Option<Pose> {
-    let a = principal_axes(points);
+    pca_pose_with(points, &principal_axes(points))
+}
+
+/// [`pca_pose`] with the principal axes of `points` already computed.
+pub fn pca_pose_with(points: &[Point], a: &Axes) -> Option<Pose> {
     let m3: f64 = points
         .iter()
         .map(|p| {
