@@ -479,12 +479,14 @@ impl PoseEstimator {
                     } else {
                         0.0
                     };
-                    let cut = fit.stop != Stop::Converged;
+                    let stop = fit.stop;
                     if best.as_ref().is_none_or(|b| score > b.0) {
                         best = Some((score, fit));
                     }
-                    if cut {
-                        est.stop = Some(best.as_ref().expect("just set").1.stop);
+                    if stop != Stop::Converged {
+                        // Report why the search was cut, even when an earlier, converged
+                        // hypothesis is the one kept.
+                        est.stop = Some(stop);
                         est.truncated = true;
                         break;
                     }
