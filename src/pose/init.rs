@@ -38,8 +38,8 @@ pub enum Init {
     Hypotheses,
 }
 
-/// Most initial sets one search may get.
-pub const MAX_STARTS: usize = 6;
+/// Most initial sets one search may get (`Multi`: geodesic, tips and axis both ways).
+pub const MAX_STARTS: usize = 4;
 /// Most tips the geodesic start handles (n <= 4: BL1 and BL2); larger graphs use `Tips`.
 const GEO_TIPS: usize = 4;
 /// Fraction of the axis extent, from the stem end, where v0 starts.
