@@ -3,6 +3,8 @@
 //! Clouds are in metres in the camera frame of librealsense: x right, y down, z forward.
 //! Everything here except [`ply`]'s file helpers is pure: plain data in, plain data out.
 
+pub mod align;
+pub mod camera;
 pub mod denoise;
 pub mod ply;
 pub mod voxel;
