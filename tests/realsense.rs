@@ -75,8 +75,8 @@ fn projection_equals_librealsense_for_every_model() {
         let (mut worst_point, mut worst_sdk_pixel, mut worst_round_trip) = (0.0f32, 0.0f32, 0.0f32);
         for s in &case.samples {
             let point = cam.deproject(s.pixel, s.depth);
-            for a in 0..3 {
-                worst_point = worst_point.max((point[a] - s.point[a]).abs());
+            for (ours, sdk) in point.iter().zip(&s.point) {
+                worst_point = worst_point.max((ours - sdk).abs());
             }
             let px = cam.project(&s.point);
             let back = cam.project(&point);
