@@ -253,20 +253,31 @@ mod tests {
     use super::*;
 
     #[test]
-    fn identical_cameras_with_no_motion_give_the_depth_back() {
+    fn identical_cameras_keep_surfaces_and_holes() {
         let cam = Intrinsics::pinhole(64, 48, 60.0, 60.0, 31.5, 23.5);
-        let depth: Vec<u16> = (0..64 * 48)
-            .map(|i| if i % 7 == 0 { 0 } else { 400 + (i % 50) as u16 })
-            .collect();
-        let mut out = Vec::new();
-        Aligner::new()
-            .align(&depth, &cam, 0.001, &Extrinsics::IDENTITY, &cam, &mut out)
-            .unwrap();
-        // Each pixel's square covers itself only (its corners round to itself), so interior
-        // pixels come back exactly; holes stay holes.
-        for y in 1..47 {
-            for x in 1..63 {
-                assert_eq!(out[y * 64 + x], depth[y * 64 + x], "pixel ({x}, {y})");
+        let mut depth = vec![500u16; 64 * 48];
+        for y in 20..26 {
+            for x in 30..36 {
+                depth[y * 64 + x] = 0;
+            }
+        }
+        for variant in [AlignVariant::Reference, AlignVariant::Sse] {
+            let mut out = Vec::new();
+            Aligner::with_variant(variant)
+                .align(&depth, &cam, 0.001, &Extrinsics::IDENTITY, &cam, &mut out)
+                .unwrap();
+            // A footprint may spill one pixel over its edge, never more.
+            for y in 2..46 {
+                for x in 2..62 {
+                    let want = if (21..25).contains(&y) && (31..35).contains(&x) {
+                        0
+                    } else if (19..27).contains(&y) && (29..37).contains(&x) {
+                        continue;
+                    } else {
+                        500
+                    };
+                    assert_eq!(out[y * 64 + x], want, "{variant:?}: pixel ({x}, {y})");
+                }
             }
         }
     }

@@ -5,7 +5,10 @@
 
 pub mod align;
 pub mod camera;
+pub mod dbscan;
 pub mod denoise;
+pub mod grid;
+pub mod radius;
 pub mod ply;
 pub mod voxel;
 
