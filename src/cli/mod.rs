@@ -1,6 +1,7 @@
 //! Subcommands. Each parses its arguments, calls the library and prints; errors carry
 //! context naming the file and what failed.
 
+mod cloud_cmd;
 mod eval_pose;
 mod loss_cmd;
 mod pose_cmd;
@@ -34,6 +35,9 @@ enum Command {
     Loss(loss_cmd::LossCmd),
     /// Run every cloud of a gt.json directory through each method and report accuracy.
     EvalPose(eval_pose::EvalPoseCmd),
+    /// The cloud filters one at a time on PLY files (radius outlier, DBSCAN, voxel).
+    #[command(subcommand)]
+    Cloud(cloud_cmd::CloudCmd),
     /// Generate synthetic data with ground truth.
     #[command(subcommand)]
     Synth(synth::SynthCmd),
@@ -152,5 +156,6 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::Loss(c) => c.run(),
         Command::EvalPose(c) => c.run(),
         Command::Synth(c) => c.run(),
+        Command::Cloud(c) => c.run(),
     }
 }
