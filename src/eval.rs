@@ -149,3 +149,100 @@ mod tests {
         assert_eq!(back, g);
     }
 }
+
+/// One synthetic detection through cloud extraction and pose, against its truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExtractTrial {
+    /// The chain's report, or why there was no cloud.
+    pub outcome: Result<crate::cloud::extract::ExtractStats, crate::cloud::extract::NoCloud>,
+    /// Share of the chosen cluster's points that the shoot measured.
+    pub precision: f64,
+    /// Share of the shoot's measured pixels inside the box that the cluster holds.
+    pub recall: f64,
+    /// Extraction time, ms.
+    pub extract_ms: f64,
+    /// The pose from the extracted cloud.
+    pub pose: Trial,
+    /// The pose from the shoot's own measured pixels (a perfect extraction).
+    pub ideal: Trial,
+}
+
+/// Runs `scene`'s detection through `extractor` and `estimator`, and the perfect cloud (the
+/// shoot's measured pixels) through `estimator`, with the scene's `up`.
+pub fn extraction_trial(
+    scene: &crate::source::synth::boxes::BoxScene,
+    params: &crate::cloud::extract::ExtractParams,
+    pose: &crate::pose::PoseParams,
+    extractor: &mut crate::cloud::extract::Extractor,
+    estimator: &mut crate::pose::PoseEstimator,
+) -> ExtractTrial {
+    use crate::cloud::extract::DepthView;
+    use crate::source::synth::boxes::Owner;
+    let truth = Pose::from_vertices(&scene.vertices).expect("generator gives a proper shoot");
+    let pose = crate::pose::PoseParams {
+        up: scene.up,
+        ..*pose
+    };
+    let mut run = |points: &[crate::cloud::Point]| match estimator.estimate(points, &pose) {
+        Ok(e) => Trial {
+            deviation: Some(Deviation::between(&e.pose, &truth)),
+            time_ms: e.elapsed.as_secs_f64() * 1e3,
+            points_used: e.points_used,
+            truncated: e.truncated,
+        },
+        Err(_) => Trial {
+            deviation: None,
+            time_ms: 0.0,
+            points_used: 0,
+            truncated: false,
+        },
+    };
+    let depth = DepthView {
+        data: &scene.depth,
+        scale: scene.depth_scale,
+    };
+    let mut cloud = Vec::new();
+    let t0 = std::time::Instant::now();
+    let outcome = extractor.extract(depth, &scene.camera, scene.detection, params, &mut cloud);
+    let extract_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let w = scene.camera.width as usize;
+    let target = Owner::Target as u8;
+    let (mut precision, mut recall) = (0.0, 0.0);
+    let extracted = if let Ok(stats) = &outcome {
+        let px = extractor.cluster_pixels();
+        let hits = px
+            .iter()
+            .filter(|&&k| scene.owner[k as usize] == target)
+            .count();
+        let [u0, v0, u1, v1] = stats.pixels_box.map(|c| c as usize);
+        let in_box = (v0..v1)
+            .flat_map(|v| (u0..u1).map(move |u| v * w + u))
+            .filter(|&k| scene.owner[k] == target)
+            .count();
+        precision = hits as f64 / px.len().max(1) as f64;
+        recall = hits as f64 / in_box.max(1) as f64;
+        run(&cloud)
+    } else {
+        Trial {
+            deviation: None,
+            time_ms: 0.0,
+            points_used: 0,
+            truncated: false,
+        }
+    };
+    let ideal_cloud: Vec<crate::cloud::Point> = (0..scene.depth.len())
+        .filter(|&k| scene.owner[k] == target)
+        .map(|k| {
+            let z = f32::from(scene.depth[k]) * scene.depth_scale;
+            scene.camera.deproject([(k % w) as f32, (k / w) as f32], z)
+        })
+        .collect();
+    ExtractTrial {
+        outcome,
+        precision,
+        recall,
+        extract_ms,
+        pose: extracted,
+        ideal: run(&ideal_cloud),
+    }
+}

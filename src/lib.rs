@@ -4,12 +4,14 @@
 //! picking arm its 6-DOF pose. The method is Chen et al.'s improved YOLOv5 detector and the
 //! Optimal Pose-Vertices Search Method (OPVSM); see `README.md` and `docs/`.
 //!
-//! Layout follows the dataflow: [`source`] (recordings, synthetic data) -> [`cloud`] (point
-//! clouds, filters) -> [`pose`] (OPVSM, PCA baseline). Algorithm modules are pure.
+//! Layout follows the dataflow: [`source`] (recordings, synthetic data) -> [`cloud`] (camera
+//! model, alignment, extraction of the bud's cloud, filters) -> [`pose`] (OPVSM, PCA
+//! baseline); [`config`] holds the settings. Algorithm modules are pure.
 
 #![warn(missing_docs)]
 
 pub mod cloud;
+pub mod config;
 pub mod eval;
 pub mod pose;
 pub mod source;

@@ -80,7 +80,11 @@ impl CloudCmd {
 fn read_finite(path: &Path) -> anyhow::Result<Vec<Point>> {
     let cloud = ply::read(path)?;
     if let Some(i) = cloud.first_non_finite() {
-        anyhow::bail!("{}: vertex {i} has a NaN or infinite coordinate {:?}", path.display(), cloud.points[i]);
+        anyhow::bail!(
+            "{}: vertex {i} has a NaN or infinite coordinate {:?}",
+            path.display(),
+            cloud.points[i]
+        );
     }
     Ok(cloud.points)
 }
@@ -117,16 +121,20 @@ impl DbscanCmd {
         for l in &labels {
             writeln!(w, "{l}")?;
         }
-        w.flush().with_context(|| format!("cannot write {}", self.labels.display()))?;
+        w.flush()
+            .with_context(|| format!("cannot write {}", self.labels.display()))?;
         let noise = labels.iter().filter(|&&l| l == NOISE).count();
-        println!("{clusters} clusters, {noise} noise points of {}", points.len());
+        println!(
+            "{clusters} clusters, {noise} noise points of {}",
+            points.len()
+        );
         Ok(ExitCode::SUCCESS)
     }
 }
 
 impl VoxelCmd {
     fn run(self) -> anyhow::Result<ExitCode> {
-        if let Some(c) = self.size.iter().find(|c| !(**c > 0.0)) {
+        if let Some(c) = self.size.iter().find(|c| !c.is_finite() || **c <= 0.0) {
             anyhow::bail!("--size: every cell edge must be positive, got {c}");
         }
         let points = ply::read(&self.input)?.points;

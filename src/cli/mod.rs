@@ -2,6 +2,7 @@
 //! context naming the file and what failed.
 
 mod cloud_cmd;
+mod eval_extract;
 mod eval_pose;
 mod loss_cmd;
 mod pose_cmd;
@@ -35,6 +36,8 @@ enum Command {
     Loss(loss_cmd::LossCmd),
     /// Run every cloud of a gt.json directory through each method and report accuracy.
     EvalPose(eval_pose::EvalPoseCmd),
+    /// Synthetic detections through cloud extraction and pose, against their truth.
+    EvalExtract(eval_extract::EvalExtractCmd),
     /// The cloud filters one at a time on PLY files (radius outlier, DBSCAN, voxel).
     #[command(subcommand)]
     Cloud(cloud_cmd::CloudCmd),
@@ -157,5 +160,6 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::EvalPose(c) => c.run(),
         Command::Synth(c) => c.run(),
         Command::Cloud(c) => c.run(),
+        Command::EvalExtract(c) => c.run(),
     }
 }

@@ -31,14 +31,21 @@ impl Dbscan {
 
     /// Labels every point (`labels` resized to `points.len()`): 0, 1, .. for clusters, -1
     /// for noise. Returns the number of clusters. `points` must be finite, `eps` positive.
-    pub fn run(&mut self, points: &[Point], eps: f64, min_points: usize, labels: &mut Vec<i32>) -> usize {
+    pub fn run(
+        &mut self,
+        points: &[Point],
+        eps: f64,
+        min_points: usize,
+        labels: &mut Vec<i32>,
+    ) -> usize {
         const UNSET: i32 = i32::MIN;
         labels.clear();
         labels.resize(points.len(), UNSET);
         self.grid.build(points, eps);
         let grid = &self.grid;
         self.core.clear();
-        self.core.extend((0..points.len()).map(|i| grid.count_within(i, min_points) >= min_points));
+        self.core
+            .extend((0..points.len()).map(|i| grid.count_within(i, min_points) >= min_points));
         let mut clusters = 0;
         for seed in 0..points.len() {
             if labels[seed] != UNSET || !self.core[seed] {
@@ -79,7 +86,13 @@ mod tests {
     #[test]
     fn open3d_semantics_on_a_line() {
         // Probed against Open3D 0.20: strict eps, self counted, border points join.
-        let p = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [3.0, 0.0, 0.0], [3.25, 0.0, 0.0]];
+        let p = [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.5, 0.0, 0.0],
+            [3.0, 0.0, 0.0],
+            [3.25, 0.0, 0.0],
+        ];
         let mut d = Dbscan::new();
         let mut labels = Vec::new();
         assert_eq!(d.run(&p, 0.5, 2, &mut labels), 1);

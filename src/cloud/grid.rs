@@ -133,7 +133,10 @@ impl CellGrid {
         for z in c[2].saturating_sub(1) as usize..=(c[2] as usize + 1).min(nz - 1) {
             for y in c[1].saturating_sub(1) as usize..=(c[1] as usize + 1).min(ny - 1) {
                 let row = (z * ny + y) * nx;
-                let (s, e) = (self.starts[row + x0] as usize, self.starts[row + x1 + 1] as usize);
+                let (s, e) = (
+                    self.starts[row + x0] as usize,
+                    self.starts[row + x1 + 1] as usize,
+                );
                 for k in s..e {
                     let p = &self.sorted[k];
                     let d = [
@@ -182,7 +185,13 @@ mod tests {
     fn neighbours_equal_a_brute_force_search() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let points: Vec<Point> = (0..1500)
-            .map(|_| [rng.random_range(-0.02..0.02), rng.random_range(-0.02..0.02), rng.random_range(0.3..0.33)])
+            .map(|_| {
+                [
+                    rng.random_range(-0.02..0.02),
+                    rng.random_range(-0.02..0.02),
+                    rng.random_range(0.3..0.33),
+                ]
+            })
             .collect();
         let mut grid = CellGrid::new();
         for radius in [0.001, 0.0025, 0.01] {
@@ -197,7 +206,9 @@ mod tests {
                 let want: Vec<u32> = (0..points.len() as u32)
                     .filter(|&j| {
                         let (a, b) = (&points[i], &points[j as usize]);
-                        let d: f64 = (0..3).map(|k| (f64::from(a[k]) - f64::from(b[k])).powi(2)).sum();
+                        let d: f64 = (0..3)
+                            .map(|k| (f64::from(a[k]) - f64::from(b[k])).powi(2))
+                            .sum();
                         d < radius * radius
                     })
                     .collect();
@@ -209,7 +220,11 @@ mod tests {
 
     #[test]
     fn a_sparse_cloud_in_a_huge_box_gets_wider_cells() {
-        let points = vec![[0.0, 0.0, 0.0], [1000.0, 1000.0, 1000.0], [0.0005, 0.0, 0.0]];
+        let points = vec![
+            [0.0, 0.0, 0.0],
+            [1000.0, 1000.0, 1000.0],
+            [0.0005, 0.0, 0.0],
+        ];
         let mut grid = CellGrid::new();
         grid.build(&points, 0.001);
         assert!(grid.starts.len() <= 4097);

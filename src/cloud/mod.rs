@@ -7,9 +7,10 @@ pub mod align;
 pub mod camera;
 pub mod dbscan;
 pub mod denoise;
+pub mod extract;
 pub mod grid;
-pub mod radius;
 pub mod ply;
+pub mod radius;
 pub mod voxel;
 
 pub use voxel::{VoxelFilter, VoxelOutcome};

@@ -21,7 +21,13 @@ impl RadiusFilter {
 
     /// Sets `keep[i]` (resized to `points.len()`) to whether point `i` survives; returns the
     /// number kept. `points` must be finite, `radius` positive.
-    pub fn mask(&mut self, points: &[Point], radius: f64, nb_points: usize, keep: &mut Vec<bool>) -> usize {
+    pub fn mask(
+        &mut self,
+        points: &[Point],
+        radius: f64,
+        nb_points: usize,
+        keep: &mut Vec<bool>,
+    ) -> usize {
         keep.clear();
         keep.resize(points.len(), false);
         if points.is_empty() {
@@ -48,7 +54,13 @@ impl RadiusFilter {
     ) {
         self.mask(points, radius, nb_points, keep);
         out.clear();
-        out.extend(points.iter().zip(keep.iter()).filter(|(_, k)| **k).map(|(p, _)| *p));
+        out.extend(
+            points
+                .iter()
+                .zip(keep.iter())
+                .filter(|(_, k)| **k)
+                .map(|(p, _)| *p),
+        );
     }
 }
 
@@ -60,12 +72,22 @@ mod tests {
     fn open3d_semantics_on_a_line() {
         // The cases probed against Open3D 0.20: strict radius, self counted, kept when the
         // count exceeds nb_points.
-        let p = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.0, 0.0], [3.0, 0.0, 0.0], [3.25, 0.0, 0.0]];
+        let p = [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.5, 0.0, 0.0],
+            [3.0, 0.0, 0.0],
+            [3.25, 0.0, 0.0],
+        ];
         let mut f = RadiusFilter::new();
         let mut keep = Vec::new();
         let kept = |f: &mut RadiusFilter, keep: &mut Vec<bool>, nb| {
             f.mask(&p, 1.0, nb, keep);
-            keep.iter().enumerate().filter(|(_, k)| **k).map(|(i, _)| i).collect::<Vec<_>>()
+            keep.iter()
+                .enumerate()
+                .filter(|(_, k)| **k)
+                .map(|(i, _)| i)
+                .collect::<Vec<_>>()
         };
         assert_eq!(kept(&mut f, &mut keep, 1), [0, 1, 2, 3, 4]);
         assert_eq!(kept(&mut f, &mut keep, 2), [2]);

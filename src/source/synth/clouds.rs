@@ -78,31 +78,8 @@ pub fn generate(rng: &mut impl Rng, params: &CloudSynthParams) -> SynthCloud {
     let shoot = Shoot::random(rng);
     let dist = rng.random_range(params.distance_m.0..params.distance_m.1);
 
-    // Shoot frame -> world (z up): spin about the growth axis, then tilt it.
-    let spin = Rotation3::from_axis_angle(
-        &Vector3::z_axis(),
-        rng.random_range(0.0..std::f64::consts::TAU),
-    );
-    let tilt_axis_angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-    let tilt_axis = Unit::new_normalize(Vector3::new(
-        tilt_axis_angle.cos(),
-        tilt_axis_angle.sin(),
-        0.0,
-    ));
-    let tilt = Rotation3::from_axis_angle(&tilt_axis, rng.random_range(0.0..25f64).to_radians());
-    let to_world = tilt * spin;
-    // World -> camera: looking north, pitched down by the elevation.
-    let elev: f64 = rng.random_range(0.0..60f64).to_radians();
-    let fwd = Vector3::new(0.0, elev.cos(), -elev.sin());
-    let right = Vector3::x();
-    let down = fwd.cross(&right);
-    let target = to_world * Vector3::new(0.0, 0.0, 10.0) * 1e-3;
-    let off = (rng.random_range(-0.04..0.04), rng.random_range(-0.04..0.04));
-    let cam = target - fwd * dist + right * (off.0 * dist) + down * (off.1 * dist);
-    let to_cam = |local_mm: &Vector3<f64>| -> Vector3<f64> {
-        let w = to_world * local_mm * 1e-3 - cam;
-        Vector3::new(right.dot(&w), down.dot(&w), fwd.dot(&w))
-    };
+    let view = View::random(rng, dist);
+    let to_cam = |local_mm: &Vector3<f64>| view.to_cam(local_mm);
 
     let (fx, w, h) = (params.focal_px, params.size.0 as i64, params.size.1 as i64);
     let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
@@ -143,6 +120,107 @@ pub fn generate(rng: &mut impl Rng, params: &CloudSynthParams) -> SynthCloud {
         }
     }
 
+    let mut points = Vec::new();
+    measure(
+        &zbuf,
+        bw,
+        bh,
+        params.noise_mm,
+        params.depth_unit_m,
+        rng,
+        |x, y, zm, _| {
+            let (u, v) = ((x as i64 + u0) as f64, (y as i64 + v0) as f64);
+            points.push([
+                ((u - cx) / fx * zm) as f32,
+                ((v - cy) / fx * zm) as f32,
+                zm as f32,
+            ]);
+        },
+    );
+    let vertices = shoot.vertices().map(|v| {
+        let c = to_cam(&v);
+        [c.x as f32, c.y as f32, c.z as f32]
+    });
+    let v0 = &vertices[0];
+    let distance_m = ((v0[0] * v0[0] + v0[1] * v0[1] + v0[2] * v0[2]) as f64).sqrt();
+    SynthCloud {
+        points,
+        vertices,
+        distance_m,
+        up: view.up(),
+    }
+}
+
+/// Where a shoot stands and where the camera looks at it from.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct View {
+    to_world: Rotation3<f64>,
+    cam: Vector3<f64>,
+    right: Vector3<f64>,
+    down: Vector3<f64>,
+    fwd: Vector3<f64>,
+}
+
+impl View {
+    /// A random shoot orientation (spun about its axis, tilted up to 25 degrees) and a camera
+    /// `dist` metres away, 0-60 degrees above the horizon, aimed within 4 % of `dist` of it.
+    pub(super) fn random(rng: &mut impl Rng, dist: f64) -> Self {
+        // Shoot frame -> world (z up): spin about the growth axis, then tilt it.
+        let spin = Rotation3::from_axis_angle(
+            &Vector3::z_axis(),
+            rng.random_range(0.0..std::f64::consts::TAU),
+        );
+        let tilt_axis_angle: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+        let tilt_axis = Unit::new_normalize(Vector3::new(
+            tilt_axis_angle.cos(),
+            tilt_axis_angle.sin(),
+            0.0,
+        ));
+        let tilt =
+            Rotation3::from_axis_angle(&tilt_axis, rng.random_range(0.0..25f64).to_radians());
+        let to_world = tilt * spin;
+        // World -> camera: looking north, pitched down by the elevation.
+        let elev: f64 = rng.random_range(0.0..60f64).to_radians();
+        let fwd = Vector3::new(0.0, elev.cos(), -elev.sin());
+        let right = Vector3::x();
+        let down = fwd.cross(&right);
+        let target = to_world * Vector3::new(0.0, 0.0, 10.0) * 1e-3;
+        let off = (rng.random_range(-0.04..0.04), rng.random_range(-0.04..0.04));
+        let cam = target - fwd * dist + right * (off.0 * dist) + down * (off.1 * dist);
+        Self {
+            to_world,
+            cam,
+            right,
+            down,
+            fwd,
+        }
+    }
+
+    /// A point of the shoot's local frame (mm) in the camera frame (m).
+    pub(super) fn to_cam(self, local_mm: &Vector3<f64>) -> Vector3<f64> {
+        let w = self.to_world * local_mm * 1e-3 - self.cam;
+        Vector3::new(self.right.dot(&w), self.down.dot(&w), self.fwd.dot(&w))
+    }
+
+    /// World-up (0, 0, 1) in camera coordinates.
+    pub(super) fn up(&self) -> [f64; 3] {
+        [self.right.z, self.down.z, self.fwd.z]
+    }
+}
+
+/// The depth camera's measurement of a z-buffer (`bw` x `bh`, row-major, infinite where
+/// empty): dropouts, flying pixels at edges, noise growing with distance squared, and
+/// quantisation, as the module documentation describes. Calls `emit(x, y, z, part)` for each
+/// measured pixel, in row-major order.
+pub(super) fn measure(
+    zbuf: &[(f64, Part)],
+    bw: usize,
+    bh: usize,
+    noise_mm: f64,
+    depth_unit_m: f64,
+    rng: &mut impl Rng,
+    mut emit: impl FnMut(usize, usize, f64, Part),
+) {
     let unit = Normal::new(0.0, 1.0).expect("unit normal");
     let at = |x: i64, y: i64| -> f64 {
         if x < 0 || y < 0 || x >= bw as i64 || y >= bh as i64 {
@@ -151,7 +229,6 @@ pub fn generate(rng: &mut impl Rng, params: &CloudSynthParams) -> SynthCloud {
             zbuf[y as usize * bw + x as usize].0
         }
     };
-    let mut points = Vec::new();
     for y in 0..bh as i64 {
         for x in 0..bw as i64 {
             let (z, part) = zbuf[y as usize * bw + x as usize];
@@ -171,33 +248,14 @@ pub fn generate(rng: &mut impl Rng, params: &CloudSynthParams) -> SynthCloud {
             if edge && rng.random::<f64>() < 0.10 {
                 zm += rng.random_range(0.003..0.030);
             }
-            let sigma = params.noise_mm * 1e-3 * (z / 0.35).powi(2);
+            let sigma = noise_mm * 1e-3 * (z / 0.35).powi(2);
             zm += sigma * unit.sample(rng);
-            zm = (zm / params.depth_unit_m).round() * params.depth_unit_m;
+            zm = (zm / depth_unit_m).round() * depth_unit_m;
             if zm <= 0.0 {
                 continue;
             }
-            let (u, v) = ((x + u0) as f64, (y + v0) as f64);
-            points.push([
-                ((u - cx) / fx * zm) as f32,
-                ((v - cy) / fx * zm) as f32,
-                zm as f32,
-            ]);
+            emit(x as usize, y as usize, zm, part);
         }
-    }
-    let vertices = shoot.vertices().map(|v| {
-        let c = to_cam(&v);
-        [c.x as f32, c.y as f32, c.z as f32]
-    });
-    let v0 = &vertices[0];
-    let distance_m = ((v0[0] * v0[0] + v0[1] * v0[1] + v0[2] * v0[2]) as f64).sqrt();
-    // World-up (0, 0, 1) in camera coordinates.
-    let up = [right.z, down.z, fwd.z];
-    SynthCloud {
-        points,
-        vertices,
-        distance_m,
-        up,
     }
 }
 

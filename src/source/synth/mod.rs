@@ -1,4 +1,5 @@
 //! Synthetic data with ground truth (no public RGB-D data of tea buds exists).
 
+pub mod boxes;
 pub mod clouds;
 pub mod shoot;

@@ -1,0 +1,597 @@
+//! From a depth frame aligned to colour and one detection box to the bud's clean cloud: the
+//! chain of the paper's section 2.2.1, each step a pure function of the step before.
+//!
+//! 1. **Deprojection** of the valid (non-zero) depth pixels inside the box, grown or shrunk
+//!    by `box_margin`, through the colour camera's model (rays cached per camera).
+//! 2. **Passthrough**: an absolute depth range (`min_depth_m`..`max_depth_m`), then a range
+//!    relative to the box's *nearest dense depth*, `front_m` in front of it to `behind_m`
+//!    behind it, which drops the foliage behind the bud. The nearest dense depth is the
+//!    smallest depth d such that at least `dense_fraction` of the box's valid pixels (and at
+//!    least `dense_min_pixels`) lie within `dense_window_m` behind d: isolated flying pixels
+//!    in front of the bud cannot set it, the bud's own surface does.
+//! 3. **Radius outlier filter** (Open3D's `remove_radius_outlier`, see [`super::radius`]).
+//! 4. **DBSCAN** (Open3D's `cluster_dbscan`, see [`super::dbscan`]).
+//! 5. **The bud's cluster**: the detector centres its box on the bud, so each cluster
+//!    scores its size times its centrality, `max(0.05, 1 - r^2)`, where r is the distance of
+//!    the cluster's pixel centroid from the box centre in half-box units (r = 1 at the middle
+//!    of an edge). The highest score wins; ties go to the nearer cluster.
+//! 6. **Voxel filter and cap** of the pose stage ([`super::voxel`]).
+//!
+//! Radii and eps are set for a reference distance of 0.35 m and, with `scale_with_depth`,
+//! scale in proportion to the nearest dense depth: the pixel spacing of a camera grows with
+//! distance, so a neighbourhood that holds 10 points at 0.35 m would hold 3 at 0.6 m, and 30
+//! at 0.2 m (where it would only cost time).
+//!
+//! The defaults were chosen on synthetic detections (`teabud eval-extract`, seeds 1, 300
+//! scenes; `docs/extract.md` has the table): a box grown by 15 % because detector boxes cut
+//! the shoot's ends, 35 mm kept behind the nearest surface, and neighbourhoods wide enough to
+//! keep the thin stem joined to the bud.
+//!
+//! A box that yields no cloud is a [`NoCloud`] result for that bud, never an error that
+//! stops the frame. Buffers live in the [`Extractor`] and are reused across boxes and frames.
+
+use serde::{Deserialize, Serialize};
+
+use super::Point;
+use super::camera::Intrinsics;
+use super::dbscan::{Dbscan, NOISE};
+use super::radius::RadiusFilter;
+use super::voxel::{PAPER_CAP, PAPER_CELL, VoxelFilter, VoxelOutcome};
+
+/// Distance at which the radius filter's and DBSCAN's radii are given, metres.
+pub const REFERENCE_DEPTH_M: f32 = 0.35;
+
+/// Parameters of the chain (the `[extract]` section of the config).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExtractParams {
+    /// Box growth on each side as a share of its width/height (negative shrinks).
+    pub box_margin: f32,
+    /// Nearest depth kept, metres.
+    pub min_depth_m: f32,
+    /// Farthest depth kept, metres.
+    pub max_depth_m: f32,
+    /// Depth window that makes a depth "dense", metres.
+    pub dense_window_m: f32,
+    /// Share of the box's valid pixels that must fall in the window.
+    pub dense_fraction: f32,
+    /// Fewest pixels that must fall in the window.
+    pub dense_min_pixels: usize,
+    /// Kept in front of the nearest dense depth, metres.
+    pub front_m: f32,
+    /// Kept behind the nearest dense depth, metres.
+    pub behind_m: f32,
+    /// Radius of the outlier filter at 0.35 m, metres.
+    pub radius_m: f32,
+    /// Open3D's `nb_points`: neighbours (beyond the point itself) needed to stay.
+    pub radius_min_points: usize,
+    /// DBSCAN neighbourhood at 0.35 m, metres.
+    pub dbscan_eps_m: f32,
+    /// DBSCAN `min_points` (the point itself included).
+    pub dbscan_min_points: usize,
+    /// Grow the radius and eps in proportion to depth beyond 0.35 m.
+    pub scale_with_depth: bool,
+    /// Voxel cell, metres (x, y, z).
+    pub voxel_cell: [f32; 3],
+    /// Most points handed to the pose stage.
+    pub max_points: usize,
+    /// Fewest points a usable bud cloud has after the voxel filter.
+    pub min_points: usize,
+}
+
+impl Default for ExtractParams {
+    fn default() -> Self {
+        Self {
+            box_margin: 0.15,
+            min_depth_m: 0.1,
+            max_depth_m: 1.5,
+            dense_window_m: 0.005,
+            dense_fraction: 0.03,
+            dense_min_pixels: 10,
+            front_m: 0.01,
+            behind_m: 0.035,
+            radius_m: 0.004,
+            radius_min_points: 3,
+            dbscan_eps_m: 0.006,
+            dbscan_min_points: 6,
+            scale_with_depth: true,
+            voxel_cell: PAPER_CELL,
+            max_points: PAPER_CAP,
+            min_points: 30,
+        }
+    }
+}
+
+/// A bad parameter, named as in the config file.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("extract.{field}: {problem}")]
+pub struct ParamError {
+    /// The field.
+    pub field: &'static str,
+    /// What is wrong.
+    pub problem: String,
+}
+
+impl ExtractParams {
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let err = |field, problem: String| Err(ParamError { field, problem });
+        let positive = [
+            ("min_depth_m", self.min_depth_m),
+            ("max_depth_m", self.max_depth_m),
+            ("dense_window_m", self.dense_window_m),
+            ("radius_m", self.radius_m),
+            ("dbscan_eps_m", self.dbscan_eps_m),
+            ("voxel_cell[0]", self.voxel_cell[0]),
+            ("voxel_cell[1]", self.voxel_cell[1]),
+            ("voxel_cell[2]", self.voxel_cell[2]),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return err(field, format!("must be a positive number, got {v}"));
+            }
+        }
+        for (field, v) in [("front_m", self.front_m), ("behind_m", self.behind_m)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return err(field, format!("must be zero or positive, got {v}"));
+            }
+        }
+        if self.max_depth_m <= self.min_depth_m {
+            return err(
+                "max_depth_m",
+                format!(
+                    "{} must exceed min_depth_m {}",
+                    self.max_depth_m, self.min_depth_m
+                ),
+            );
+        }
+        if !(self.box_margin.is_finite() && self.box_margin > -0.5) {
+            return err(
+                "box_margin",
+                format!("must be a number above -0.5, got {}", self.box_margin),
+            );
+        }
+        if !(self.dense_fraction.is_finite() && (0.0..=1.0).contains(&self.dense_fraction)) {
+            return err(
+                "dense_fraction",
+                format!("must be in 0..1, got {}", self.dense_fraction),
+            );
+        }
+        if self.max_points < 4 {
+            return err(
+                "max_points",
+                format!("must be at least 4, got {}", self.max_points),
+            );
+        }
+        if self.dbscan_min_points == 0 {
+            return err("dbscan_min_points", "must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// A depth frame aligned to the colour camera: raw units, row-major.
+#[derive(Debug, Clone, Copy)]
+pub struct DepthView<'a> {
+    /// The depth values, 0 where invalid.
+    pub data: &'a [u16],
+    /// Metres per unit.
+    pub scale: f32,
+}
+
+/// Why a box gave no usable cloud (a result for that bud, not an error of the frame).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum NoCloud {
+    /// The depth frame does not match the camera.
+    #[error("depth frame has {got} pixels, the camera {expected}")]
+    FrameMismatch {
+        /// Pixels in the frame.
+        got: usize,
+        /// Pixels the camera has.
+        expected: usize,
+    },
+    /// The box is empty, not finite, or outside the image.
+    #[error("box {0:?} covers no pixel of the image")]
+    EmptyBox([f32; 4]),
+    /// No pixel of the box has depth.
+    #[error("no valid depth in the box ({pixels} pixels, all holes)")]
+    NoDepth {
+        /// Pixels in the box.
+        pixels: usize,
+    },
+    /// No depth in the passthrough range.
+    #[error("no depth of the box's {valid} valid pixels is in range")]
+    OutOfRange {
+        /// Valid pixels in the box.
+        valid: usize,
+    },
+    /// The outlier filter or DBSCAN left no cluster.
+    #[error("no cluster among {points} points")]
+    NoCluster {
+        /// Points given to DBSCAN.
+        points: usize,
+    },
+    /// The bud's cluster is too small to fit a pose to.
+    #[error("the bud's cluster has {points} points after the voxel filter, fewer than {min}")]
+    TooFewPoints {
+        /// Points left.
+        points: usize,
+        /// The minimum.
+        min: usize,
+    },
+}
+
+/// What each step of one extraction did (for logs, tuning and the output schema).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct ExtractStats {
+    /// The pixel rectangle used, `[u0, v0, u1, v1)`.
+    pub pixels_box: [u32; 4],
+    /// Pixels in it.
+    pub pixels: usize,
+    /// Pixels with depth.
+    pub valid: usize,
+    /// The nearest dense depth, metres.
+    pub near_depth_m: f32,
+    /// Points after the passthrough filter.
+    pub in_range: usize,
+    /// Points after the radius outlier filter.
+    pub after_radius: usize,
+    /// DBSCAN clusters.
+    pub clusters: usize,
+    /// Points of the chosen cluster.
+    pub cluster_points: usize,
+    /// Radius filter radius and DBSCAN eps used, metres.
+    pub radius_m: f32,
+    /// DBSCAN eps used, metres.
+    pub eps_m: f32,
+    /// The voxel filter's report (points handed to the pose stage: `points_out`).
+    #[serde(skip)]
+    pub voxel: Option<VoxelOutcome>,
+}
+
+/// The chain, with every buffer it needs (reused across boxes and frames).
+#[derive(Debug, Default, Clone)]
+pub struct Extractor {
+    camera: Option<Intrinsics>,
+    rays: Vec<[f32; 2]>,
+    depths: Vec<u16>,
+    points: Vec<Point>,
+    pixels: Vec<u32>,
+    keep: Vec<bool>,
+    kept: Vec<Point>,
+    kept_pixels: Vec<u32>,
+    labels: Vec<i32>,
+    scores: Vec<ClusterScore>,
+    cluster: Vec<Point>,
+    cluster_pixels: Vec<u32>,
+    radius: RadiusFilter,
+    dbscan: Dbscan,
+    voxel: VoxelFilter,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct ClusterScore {
+    n: usize,
+    u: f64,
+    v: f64,
+    z: f64,
+}
+
+impl Extractor {
+    /// An extractor with empty buffers.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Pixel indices (row-major) of the chosen cluster's points, before the voxel filter,
+    /// from the last successful [`Extractor::extract`].
+    pub fn cluster_pixels(&self) -> &[u32] {
+        &self.cluster_pixels
+    }
+
+    /// The chosen cluster's points before the voxel filter.
+    pub fn cluster_points(&self) -> &[Point] {
+        &self.cluster
+    }
+
+    /// Runs the chain on `bbox` (`[x1, y1, x2, y2]`, colour pixels) of `depth`, aligned to
+    /// `camera`; the bud's cloud goes into `out` (cleared first). `params` must be valid.
+    pub fn extract(
+        &mut self,
+        depth: DepthView<'_>,
+        camera: &Intrinsics,
+        bbox: [f32; 4],
+        params: &ExtractParams,
+        out: &mut Vec<Point>,
+    ) -> Result<ExtractStats, NoCloud> {
+        out.clear();
+        self.cluster.clear();
+        self.cluster_pixels.clear();
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        if depth.data.len() != w * h {
+            return Err(NoCloud::FrameMismatch {
+                got: depth.data.len(),
+                expected: w * h,
+            });
+        }
+        let mut stats = ExtractStats::default();
+        let rect = pixel_rect(bbox, params.box_margin, camera).ok_or(NoCloud::EmptyBox(bbox))?;
+        stats.pixels_box = rect;
+        let [u0, v0, u1, v1] = rect.map(|c| c as usize);
+        stats.pixels = (u1 - u0) * (v1 - v0);
+
+        // Absolute range and the nearest dense depth, on raw units.
+        let to_raw = |m: f32| (m / depth.scale).round().clamp(0.0, f32::from(u16::MAX)) as u16;
+        let (lo, hi) = (
+            to_raw(params.min_depth_m).max(1),
+            to_raw(params.max_depth_m),
+        );
+        self.depths.clear();
+        for v in v0..v1 {
+            self.depths.extend(
+                depth.data[v * w + u0..v * w + u1]
+                    .iter()
+                    .filter(|&&d| d > 0),
+            );
+        }
+        stats.valid = self.depths.len();
+        if stats.valid == 0 {
+            return Err(NoCloud::NoDepth {
+                pixels: stats.pixels,
+            });
+        }
+        self.depths.retain(|&d| (lo..=hi).contains(&d));
+        if self.depths.is_empty() {
+            return Err(NoCloud::OutOfRange { valid: stats.valid });
+        }
+        self.depths.sort_unstable();
+        let need = ((params.dense_fraction * stats.valid as f32).ceil() as usize)
+            .max(params.dense_min_pixels)
+            .clamp(1, self.depths.len());
+        let window = to_raw(params.dense_window_m);
+        let near = self
+            .depths
+            .windows(need)
+            .find(|w| w[need - 1] - w[0] <= window)
+            .map_or(self.depths[0], |w| w[0]);
+        stats.near_depth_m = f32::from(near) * depth.scale;
+        let keep_lo = to_raw(stats.near_depth_m - params.front_m).max(lo);
+        let keep_hi = to_raw(stats.near_depth_m + params.behind_m).min(hi);
+
+        // Deprojection of the pixels in range.
+        if self.camera.as_ref() != Some(camera) {
+            camera.ray_table(&mut self.rays);
+            self.camera = Some(*camera);
+        }
+        self.points.clear();
+        self.pixels.clear();
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let k = v * w + u;
+                let d = depth.data[k];
+                if d >= keep_lo && d <= keep_hi {
+                    let z = f32::from(d) * depth.scale;
+                    let r = self.rays[k];
+                    self.points.push([z * r[0], z * r[1], z]);
+                    self.pixels.push(k as u32);
+                }
+            }
+        }
+        stats.in_range = self.points.len();
+
+        let scale = if params.scale_with_depth {
+            stats.near_depth_m / REFERENCE_DEPTH_M
+        } else {
+            1.0
+        };
+        stats.radius_m = params.radius_m * scale;
+        stats.eps_m = params.dbscan_eps_m * scale;
+        self.radius.mask(
+            &self.points,
+            f64::from(stats.radius_m),
+            params.radius_min_points,
+            &mut self.keep,
+        );
+        self.kept.clear();
+        self.kept_pixels.clear();
+        for ((p, k), keep) in self.points.iter().zip(&self.pixels).zip(&self.keep) {
+            if *keep {
+                self.kept.push(*p);
+                self.kept_pixels.push(*k);
+            }
+        }
+        stats.after_radius = self.kept.len();
+        stats.clusters = self.dbscan.run(
+            &self.kept,
+            f64::from(stats.eps_m),
+            params.dbscan_min_points,
+            &mut self.labels,
+        );
+        let Some(best) = self.choose_cluster(stats.clusters, bbox, w) else {
+            return Err(NoCloud::NoCluster {
+                points: stats.after_radius,
+            });
+        };
+        for ((p, k), l) in self.kept.iter().zip(&self.kept_pixels).zip(&self.labels) {
+            if *l == best {
+                self.cluster.push(*p);
+                self.cluster_pixels.push(*k);
+            }
+        }
+        stats.cluster_points = self.cluster.len();
+        let voxel =
+            self.voxel
+                .filter_capped(&self.cluster, params.voxel_cell, params.max_points, out);
+        stats.voxel = Some(voxel);
+        if voxel.points_out < params.min_points.max(4) {
+            return Err(NoCloud::TooFewPoints {
+                points: voxel.points_out,
+                min: params.min_points.max(4),
+            });
+        }
+        Ok(stats)
+    }
+
+    /// The rule of step 5: size times centrality; ties to the nearer cluster.
+    fn choose_cluster(&mut self, clusters: usize, bbox: [f32; 4], width: usize) -> Option<i32> {
+        if clusters == 0 {
+            return None;
+        }
+        self.scores.clear();
+        self.scores.resize(clusters, ClusterScore::default());
+        for ((p, k), l) in self.kept.iter().zip(&self.kept_pixels).zip(&self.labels) {
+            if *l == NOISE {
+                continue;
+            }
+            let s = &mut self.scores[*l as usize];
+            s.n += 1;
+            s.u += (*k as usize % width) as f64;
+            s.v += (*k as usize / width) as f64;
+            s.z += f64::from(p[2]);
+        }
+        let centre = [
+            f64::from(bbox[0] + bbox[2]) / 2.0,
+            f64::from(bbox[1] + bbox[3]) / 2.0,
+        ];
+        let half = [
+            (f64::from(bbox[2] - bbox[0]) / 2.0).max(1.0),
+            (f64::from(bbox[3] - bbox[1]) / 2.0).max(1.0),
+        ];
+        let score = |s: &ClusterScore| {
+            let n = s.n as f64;
+            let du = (s.u / n + 0.5 - centre[0]) / half[0];
+            let dv = (s.v / n + 0.5 - centre[1]) / half[1];
+            (n * (1.0 - (du * du + dv * dv)).max(0.05), -s.z / n)
+        };
+        (0..clusters)
+            .filter(|&c| self.scores[c].n > 0)
+            .max_by(|&a, &b| {
+                let (sa, sb) = (score(&self.scores[a]), score(&self.scores[b]));
+                sa.0.total_cmp(&sb.0)
+                    .then(sa.1.total_cmp(&sb.1))
+                    .then(b.cmp(&a))
+            })
+            .map(|c| c as i32)
+    }
+}
+
+/// The box grown by `margin` and clipped to the image, as whole pixels `[u0, v0, u1, v1)`
+/// (a pixel is in when its centre is); `None` when nothing is left.
+fn pixel_rect(bbox: [f32; 4], margin: f32, camera: &Intrinsics) -> Option<[u32; 4]> {
+    if !bbox.iter().all(|c| c.is_finite()) {
+        return None;
+    }
+    let (mx, my) = ((bbox[2] - bbox[0]) * margin, (bbox[3] - bbox[1]) * margin);
+    let clip = |a: f32, max: u32| (a - 0.5).ceil().clamp(0.0, max as f32) as u32;
+    let r = [
+        clip(bbox[0] - mx, camera.width),
+        clip(bbox[1] - my, camera.height),
+        clip(bbox[2] + mx, camera.width),
+        clip(bbox[3] + my, camera.height),
+    ];
+    (r[2] > r[0] && r[3] > r[1]).then_some(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn camera() -> Intrinsics {
+        Intrinsics::pinhole(64, 48, 60.0, 60.0, 31.5, 23.5)
+    }
+
+    #[test]
+    fn boxes_at_the_border_are_clipped_and_empty_ones_refused() {
+        let cam = camera();
+        assert_eq!(
+            pixel_rect([-10.0, -5.0, 8.0, 4.0], 0.0, &cam),
+            Some([0, 0, 8, 4])
+        );
+        assert_eq!(
+            pixel_rect([60.0, 40.0, 90.0, 90.0], 0.0, &cam),
+            Some([60, 40, 64, 48])
+        );
+        assert_eq!(pixel_rect([70.0, 10.0, 90.0, 20.0], 0.0, &cam), None);
+        assert_eq!(pixel_rect([10.0, 10.0, 10.0, 20.0], 0.0, &cam), None);
+        assert_eq!(pixel_rect([f32::NAN, 10.0, 20.0, 20.0], 0.0, &cam), None);
+        assert_eq!(
+            pixel_rect([10.0, 10.0, 20.0, 20.0], 0.5, &cam),
+            Some([5, 5, 25, 25])
+        );
+    }
+
+    #[test]
+    fn holes_and_missing_depth_give_a_no_cloud_result() {
+        let cam = camera();
+        let params = ExtractParams {
+            box_margin: 0.0,
+            ..ExtractParams::default()
+        };
+        let mut ex = Extractor::new();
+        let mut out = vec![[1.0; 3]];
+        let zeros = vec![0u16; 64 * 48];
+        let view = DepthView {
+            data: &zeros,
+            scale: 0.001,
+        };
+        assert_eq!(
+            ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
+            Err(NoCloud::NoDepth { pixels: 100 })
+        );
+        assert!(out.is_empty());
+        let far = vec![5000u16; 64 * 48];
+        let view = DepthView {
+            data: &far,
+            scale: 0.001,
+        };
+        assert!(matches!(
+            ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
+            Err(NoCloud::OutOfRange { valid: 100 })
+        ));
+        let short = vec![300u16; 10];
+        let view = DepthView {
+            data: &short,
+            scale: 0.001,
+        };
+        assert!(matches!(
+            ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
+            Err(NoCloud::FrameMismatch { .. })
+        ));
+    }
+
+    #[test]
+    fn a_plate_in_front_of_a_wall_is_cut_out_with_its_holes_skipped() {
+        // A 20 x 20 pixel plate at 0.30 m (with a hole) in front of a wall at 0.45 m, seen
+        // by a long lens (0.5 mm between pixels).
+        let cam = Intrinsics::pinhole(64, 48, 600.0, 600.0, 31.5, 23.5);
+        let mut depth = vec![450u16; 64 * 48];
+        for v in 14..34 {
+            for u in 22..42 {
+                depth[v * 64 + u] = if (v, u) == (20, 30) { 0 } else { 300 };
+            }
+        }
+        let params = ExtractParams {
+            min_points: 10,
+            box_margin: 0.0,
+            ..ExtractParams::default()
+        };
+        let mut ex = Extractor::new();
+        let mut out = Vec::new();
+        let view = DepthView {
+            data: &depth,
+            scale: 0.001,
+        };
+        let stats = ex
+            .extract(view, &cam, [18.0, 10.0, 46.0, 38.0], &params, &mut out)
+            .unwrap();
+        assert_eq!(stats.valid, 28 * 28 - 1);
+        assert!((stats.near_depth_m - 0.3).abs() < 1e-6);
+        assert_eq!(
+            stats.in_range, 399,
+            "the plate without its hole, none of the wall"
+        );
+        assert_eq!(stats.cluster_points, 399);
+        assert!(out.iter().all(|p| (p[2] - 0.3).abs() < 1e-6));
+        assert!(!ex.cluster_pixels().contains(&(20 * 64 + 30)));
+    }
+}
