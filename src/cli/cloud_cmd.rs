@@ -7,10 +7,17 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
+use std::time::Instant;
+
+use teabud::cloud::align::Aligner;
 use teabud::cloud::dbscan::{Dbscan, NOISE};
+use teabud::cloud::extract::{DepthView, ExtractParams, Extractor, NoCloud, StepTimes};
 use teabud::cloud::ply::{self, WriteFormat};
 use teabud::cloud::radius::RadiusFilter;
 use teabud::cloud::{Point, VoxelFilter};
+use teabud::eval::percentile;
+use teabud::source::camera_file::CameraFile;
+use teabud::source::image::{colorize_depth, read_depth_png, write_rgb_png};
 
 #[derive(Subcommand)]
 pub enum CloudCmd {
@@ -21,6 +28,208 @@ pub enum CloudCmd {
     Dbscan(DbscanCmd),
     /// The voxel filter: per occupied cell the point nearest the cell centre.
     Voxel(VoxelCmd),
+    /// The whole extraction chain on one box of a depth frame: the bud's cloud, what each
+    /// step kept, and its time.
+    Extract(ExtractCmd),
+}
+
+#[derive(Args)]
+pub struct ExtractCmd {
+    /// Depth frame, 16-bit PNG in the camera's depth units.
+    depth: PathBuf,
+    /// camera.json of the frame (aligned depth is used as is; otherwise it is aligned to
+    /// colour first, as librealsense's align block does).
+    #[arg(long)]
+    camera: PathBuf,
+    /// The detection box "x1,y1,x2,y2", colour pixels.
+    #[arg(long = "box", value_parser = parse_box)]
+    bbox: [f32; 4],
+    /// Config file (its `[extract]` section); default: built-in parameters.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Write the bud's cloud (after the voxel filter) here, PLY.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Write a picture here (PNG): the aligned depth, the box, the bud's pixels in green.
+    #[arg(long)]
+    annotate: Option<PathBuf>,
+    /// Run the chain this many times and report the median time (for benchmarking).
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn parse_box(s: &str) -> Result<[f32; 4], String> {
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|t| {
+            t.trim()
+                .parse::<f32>()
+                .map_err(|_| format!("`{t}` is not a number"))
+        })
+        .collect::<Result<_, _>>()?;
+    match v[..] {
+        [a, b, c, d] if v.iter().all(|x| x.is_finite()) => Ok([a, b, c, d]),
+        _ => Err(format!("expected four numbers \"x1,y1,x2,y2\", got `{s}`")),
+    }
+}
+
+impl ExtractCmd {
+    fn run(self) -> anyhow::Result<ExitCode> {
+        let params = match &self.config {
+            Some(path) => teabud::config::Config::load(path)?.extract,
+            None => ExtractParams::default(),
+        };
+        let cam = CameraFile::load(&self.camera)?;
+        let depth = read_depth_png(&self.depth)?;
+        if (depth.width, depth.height) != (cam.depth.width, cam.depth.height) {
+            anyhow::bail!(
+                "{}: {}x{} pixels, but {} says the depth stream is {}x{}",
+                self.depth.display(),
+                depth.width,
+                depth.height,
+                self.camera.display(),
+                cam.depth.width,
+                cam.depth.height
+            );
+        }
+        let (aligned, align_ms) = if cam.aligned {
+            (depth.data, 0.0)
+        } else {
+            let t = Instant::now();
+            let mut out = Vec::new();
+            Aligner::new().align(
+                &depth.data,
+                &cam.depth,
+                cam.depth_scale,
+                &cam.depth_to_color,
+                &cam.color,
+                &mut out,
+            )?;
+            (out, t.elapsed().as_secs_f64() * 1e3)
+        };
+        let view = DepthView {
+            data: &aligned,
+            scale: cam.depth_scale,
+        };
+        let mut ex = Extractor::new();
+        let mut cloud = Vec::new();
+        let mut runs = Vec::new();
+        let mut result = Err(NoCloud::EmptyBox(self.bbox));
+        for _ in 0..self.repeat.max(1) {
+            result = ex.extract(view, &cam.color, self.bbox, &params, &mut cloud);
+            if let Ok(s) = &result {
+                runs.push(s.times);
+            }
+        }
+        let median = |f: fn(&StepTimes) -> f64| {
+            let v: Vec<f64> = runs.iter().map(f).collect();
+            percentile(&v, 0.5)
+        };
+        let times = StepTimes {
+            passthrough_us: median(|t| t.passthrough_us),
+            radius_us: median(|t| t.radius_us),
+            dbscan_us: median(|t| t.dbscan_us),
+            choose_us: median(|t| t.choose_us),
+            voxel_us: median(|t| t.voxel_us),
+        };
+        let total_us = median(StepTimes::total_us);
+        if let Some(path) = &self.annotate {
+            let near = aligned
+                .iter()
+                .copied()
+                .filter(|&d| d > 0)
+                .min()
+                .unwrap_or(0);
+            let far = near.saturating_add((0.3 / cam.depth_scale) as u16);
+            let mut rgb = colorize_depth(&aligned, near, far);
+            for &k in ex.cluster_pixels() {
+                let c = &mut rgb[k as usize];
+                *c = [c[0] / 4, 200u8.saturating_add(c[1] / 5), c[2] / 4];
+            }
+            draw_box(
+                &mut rgb,
+                cam.color.width as usize,
+                cam.color.height as usize,
+                self.bbox,
+            );
+            write_rgb_png(path, cam.color.width, cam.color.height, &rgb)?;
+        }
+        match &result {
+            Ok(stats) => {
+                if let Some(path) = &self.out {
+                    ply::write(path, &cloud, None, WriteFormat::BinaryLe)?;
+                }
+                if self.json {
+                    let j = serde_json::json!({
+                        "status": "ok", "points": cloud.len(), "stats": stats, "align_ms": align_ms,
+                        "repeat": runs.len(), "median_us": times, "median_total_us": total_us,
+                    });
+                    println!("{}", serde_json::to_string_pretty(&j)?);
+                } else {
+                    println!(
+                        "box {:?}: {} pixels, {} with depth, nearest dense depth {:.3} m; {} in range, {} after the radius filter, {} clusters, bud cluster {} points, {} after the voxel filter",
+                        stats.pixels_box,
+                        stats.pixels,
+                        stats.valid,
+                        stats.near_depth_m,
+                        stats.in_range,
+                        stats.after_radius,
+                        stats.clusters,
+                        stats.cluster_points,
+                        cloud.len()
+                    );
+                    println!(
+                        "time (median of {}): {:.0} us (passthrough {:.0}, radius {:.0}, dbscan {:.0}, choice {:.0}, voxel {:.0}){}",
+                        runs.len(),
+                        total_us,
+                        times.passthrough_us,
+                        times.radius_us,
+                        times.dbscan_us,
+                        times.choose_us,
+                        times.voxel_us,
+                        if cam.aligned {
+                            String::new()
+                        } else {
+                            format!("; alignment {align_ms:.1} ms")
+                        }
+                    );
+                }
+            }
+            Err(reason) => {
+                if self.json {
+                    println!(
+                        "{}",
+                        serde_json::json!({"status": "no_cloud", "reason": reason.to_string()})
+                    );
+                } else {
+                    println!("no cloud: {reason}");
+                }
+            }
+        }
+        Ok(ExitCode::SUCCESS)
+    }
+}
+
+/// A white rectangle outline.
+fn draw_box(rgb: &mut [[u8; 3]], w: usize, h: usize, b: [f32; 4]) {
+    let clamp = |v: f32, max: usize| (v.round().max(0.0) as usize).min(max - 1);
+    let (x0, y0, x1, y1) = (
+        clamp(b[0], w),
+        clamp(b[1], h),
+        clamp(b[2], w),
+        clamp(b[3], h),
+    );
+    for x in x0..=x1 {
+        rgb[y0 * w + x] = [255; 3];
+        rgb[y1 * w + x] = [255; 3];
+    }
+    for y in y0..=y1 {
+        rgb[y * w + x0] = [255; 3];
+        rgb[y * w + x1] = [255; 3];
+    }
 }
 
 #[derive(Args)]
@@ -72,6 +281,7 @@ impl CloudCmd {
             CloudCmd::Radius(c) => c.run(),
             CloudCmd::Dbscan(c) => c.run(),
             CloudCmd::Voxel(c) => c.run(),
+            CloudCmd::Extract(c) => c.run(),
         }
     }
 }

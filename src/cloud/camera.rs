@@ -159,7 +159,18 @@ impl Intrinsics {
         let mut y = (pixel[1] - self.ppy) / self.fy;
         let (xo, yo) = (x, y);
         let c = &self.coeffs;
-        match self.model {
+        // With all coefficients zero the Brown-Conrady iterations return their start exactly
+        // (not so Kannala-Brandt, which is a fisheye even then).
+        let brown = matches!(
+            self.model,
+            Distortion::BrownConrady | Distortion::InverseBrownConrady
+        );
+        let model = if brown && c.iter().all(|&k| k == 0.0) {
+            Distortion::None
+        } else {
+            self.model
+        };
+        match model {
             Distortion::None => {}
             // Both Brown-Conrady flavours undistort by the SDK's fixed 10 iterations.
             Distortion::InverseBrownConrady => {

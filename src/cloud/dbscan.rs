@@ -58,16 +58,19 @@ impl Dbscan {
             self.stack.push(seed as u32);
             while let Some(c) = self.stack.pop() {
                 let (core, stack) = (&self.core, &mut self.stack);
-                self.grid.for_each_neighbor(c as usize, |n| {
-                    let l = &mut labels[n as usize];
-                    if *l == UNSET {
-                        *l = label;
+                // Only unlabelled points can change: skip the others before measuring.
+                self.grid.for_each_neighbor_where(
+                    c as usize,
+                    labels.as_mut_slice(),
+                    |labels, n| labels[n as usize] == UNSET,
+                    |labels, n| {
+                        labels[n as usize] = label;
                         if core[n as usize] {
                             stack.push(n);
                         }
-                    }
-                    true
-                });
+                        true
+                    },
+                );
             }
         }
         for l in labels.iter_mut() {

@@ -247,6 +247,38 @@ pub struct ExtractStats {
     /// The voxel filter's report (points handed to the pose stage: `points_out`).
     #[serde(skip)]
     pub voxel: Option<VoxelOutcome>,
+    /// Time of each step.
+    pub times: StepTimes,
+}
+
+/// Time of each step of one extraction, microseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct StepTimes {
+    /// Box pixels, nearest dense depth, passthrough and deprojection.
+    pub passthrough_us: f64,
+    /// Radius outlier filter.
+    pub radius_us: f64,
+    /// DBSCAN.
+    pub dbscan_us: f64,
+    /// Choice of the bud's cluster.
+    pub choose_us: f64,
+    /// Voxel filter and cap.
+    pub voxel_us: f64,
+}
+
+impl StepTimes {
+    /// All steps together.
+    pub fn total_us(&self) -> f64 {
+        self.passthrough_us + self.radius_us + self.dbscan_us + self.choose_us + self.voxel_us
+    }
+}
+
+/// Microseconds since `t`, and restarts it.
+fn lap(t: &mut std::time::Instant) -> f64 {
+    let now = std::time::Instant::now();
+    let us = (now - *t).as_secs_f64() * 1e6;
+    *t = now;
+    us
 }
 
 /// The chain, with every buffer it needs (reused across boxes and frames).
@@ -315,6 +347,7 @@ impl Extractor {
             });
         }
         let mut stats = ExtractStats::default();
+        let mut clock = std::time::Instant::now();
         let rect = pixel_rect(bbox, params.box_margin, camera).ok_or(NoCloud::EmptyBox(bbox))?;
         stats.pixels_box = rect;
         let [u0, v0, u1, v1] = rect.map(|c| c as usize);
@@ -378,6 +411,7 @@ impl Extractor {
             }
         }
         stats.in_range = self.points.len();
+        stats.times.passthrough_us = lap(&mut clock);
 
         let scale = if params.scale_with_depth {
             stats.near_depth_m / REFERENCE_DEPTH_M
@@ -401,13 +435,16 @@ impl Extractor {
             }
         }
         stats.after_radius = self.kept.len();
+        stats.times.radius_us = lap(&mut clock);
         stats.clusters = self.dbscan.run(
             &self.kept,
             f64::from(stats.eps_m),
             params.dbscan_min_points,
             &mut self.labels,
         );
-        let Some(best) = self.choose_cluster(stats.clusters, bbox, w) else {
+        stats.times.dbscan_us = lap(&mut clock);
+        let chosen = self.choose_cluster(stats.clusters, bbox, w);
+        let Some(best) = chosen else {
             return Err(NoCloud::NoCluster {
                 points: stats.after_radius,
             });
@@ -419,10 +456,12 @@ impl Extractor {
             }
         }
         stats.cluster_points = self.cluster.len();
+        stats.times.choose_us = lap(&mut clock);
         let voxel =
             self.voxel
                 .filter_capped(&self.cluster, params.voxel_cell, params.max_points, out);
         stats.voxel = Some(voxel);
+        stats.times.voxel_us = lap(&mut clock);
         if voxel.points_out < params.min_points.max(4) {
             return Err(NoCloud::TooFewPoints {
                 points: voxel.points_out,

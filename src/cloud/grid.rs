@@ -125,6 +125,20 @@ impl CellGrid {
     /// `i` (itself included) until `f` returns false. Returns false if stopped early.
     #[inline]
     pub fn for_each_neighbor(&self, i: usize, mut f: impl FnMut(u32) -> bool) -> bool {
+        self.for_each_neighbor_where(i, &mut (), |_, _| true, |_, n| f(n))
+    }
+
+    /// As [`CellGrid::for_each_neighbor`], but only for points that pass `wanted`, which is
+    /// asked first (cheaper than the distance when most points are not wanted); both
+    /// closures see `state`.
+    #[inline]
+    pub fn for_each_neighbor_where<S: ?Sized>(
+        &self,
+        i: usize,
+        state: &mut S,
+        wanted: impl Fn(&S, u32) -> bool,
+        mut f: impl FnMut(&mut S, u32) -> bool,
+    ) -> bool {
         let c = self.coords[i];
         let q = self.sorted[self.slot[i] as usize];
         let [nx, ny, nz] = self.dims;
@@ -138,13 +152,17 @@ impl CellGrid {
                     self.starts[row + x1 + 1] as usize,
                 );
                 for k in s..e {
+                    let n = self.order[k];
+                    if !wanted(state, n) {
+                        continue;
+                    }
                     let p = &self.sorted[k];
                     let d = [
                         f64::from(p[0]) - f64::from(q[0]),
                         f64::from(p[1]) - f64::from(q[1]),
                         f64::from(p[2]) - f64::from(q[2]),
                     ];
-                    if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < self.r2 && !f(self.order[k]) {
+                    if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < self.r2 && !f(state, n) {
                         return false;
                     }
                 }

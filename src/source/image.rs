@@ -1,0 +1,209 @@
+//! PNG files of the frame formats: 16-bit depth (raw depth units, as librealsense and
+//! the directory recording format store it) and 8-bit RGB pictures.
+
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+/// A PNG that cannot be read or written, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ImageError {
+    /// The file cannot be opened or created.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Not a PNG, truncated, or corrupt.
+    #[error("{path}: not a readable PNG: {message}")]
+    Decode {
+        /// The file.
+        path: PathBuf,
+        /// What the decoder says.
+        message: String,
+    },
+    /// A PNG, but not 16-bit greyscale.
+    #[error("{path}: a depth image must be 16-bit greyscale, this one is {color:?} {bits:?}")]
+    NotDepth {
+        /// The file.
+        path: PathBuf,
+        /// Its colour type.
+        color: png::ColorType,
+        /// Its bit depth.
+        bits: png::BitDepth,
+    },
+    /// Encoding failed.
+    #[error("{path}: cannot write PNG: {message}")]
+    Encode {
+        /// The file.
+        path: PathBuf,
+        /// What the encoder says.
+        message: String,
+    },
+}
+
+/// A 16-bit depth image.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DepthImage {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Row-major raw depth units, 0 where invalid.
+    pub data: Vec<u16>,
+}
+
+/// Reads a 16-bit greyscale PNG.
+pub fn read_depth_png(path: impl AsRef<Path>) -> Result<DepthImage, ImageError> {
+    let path = path.as_ref();
+    let file = std::fs::File::open(path).map_err(|source| ImageError::Io {
+        path: path.into(),
+        source,
+    })?;
+    let decode = |e: png::DecodingError| ImageError::Decode {
+        path: path.into(),
+        message: e.to_string(),
+    };
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .map_err(decode)?;
+    let (color, bits) = reader.output_color_type();
+    if color != png::ColorType::Grayscale || bits != png::BitDepth::Sixteen {
+        return Err(ImageError::NotDepth {
+            path: path.into(),
+            color,
+            bits,
+        });
+    }
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| ImageError::Decode {
+            path: path.into(),
+            message: "image too large".into(),
+        })?;
+    let mut buf = vec![0; size];
+    let info = reader.next_frame(&mut buf).map_err(decode)?;
+    let data = buf[..info.buffer_size()]
+        .chunks_exact(2)
+        .map(|b| u16::from_be_bytes([b[0], b[1]]))
+        .collect();
+    Ok(DepthImage {
+        width: info.width,
+        height: info.height,
+        data,
+    })
+}
+
+fn write_png(
+    path: &Path,
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    bits: png::BitDepth,
+    bytes: &[u8],
+) -> Result<(), ImageError> {
+    let file = std::fs::File::create(path).map_err(|source| ImageError::Io {
+        path: path.into(),
+        source,
+    })?;
+    let encode = |e: png::EncodingError| ImageError::Encode {
+        path: path.into(),
+        message: e.to_string(),
+    };
+    let mut enc = png::Encoder::new(BufWriter::new(file), width, height);
+    enc.set_color(color);
+    enc.set_depth(bits);
+    let mut w = enc.write_header().map_err(encode)?;
+    w.write_image_data(bytes).map_err(encode)?;
+    w.finish().map_err(encode)
+}
+
+/// Writes a 16-bit greyscale PNG (`data.len()` must be `width * height`).
+pub fn write_depth_png(path: impl AsRef<Path>, image: &DepthImage) -> Result<(), ImageError> {
+    let bytes: Vec<u8> = image.data.iter().flat_map(|d| d.to_be_bytes()).collect();
+    write_png(
+        path.as_ref(),
+        image.width,
+        image.height,
+        png::ColorType::Grayscale,
+        png::BitDepth::Sixteen,
+        &bytes,
+    )
+}
+
+/// Writes an 8-bit RGB PNG (`rgb.len()` must be `width * height`).
+pub fn write_rgb_png(
+    path: impl AsRef<Path>,
+    width: u32,
+    height: u32,
+    rgb: &[[u8; 3]],
+) -> Result<(), ImageError> {
+    let bytes: Vec<u8> = rgb.iter().flatten().copied().collect();
+    write_png(
+        path.as_ref(),
+        width,
+        height,
+        png::ColorType::Rgb,
+        png::BitDepth::Eight,
+        &bytes,
+    )
+}
+
+/// A depth colour map for pictures: near red through yellow and green to far blue, black
+/// where there is no depth; `near`..`far` in raw units.
+pub fn colorize_depth(depth: &[u16], near: u16, far: u16) -> Vec<[u8; 3]> {
+    let span = f32::from(far.saturating_sub(near).max(1));
+    depth
+        .iter()
+        .map(|&d| {
+            if d == 0 {
+                return [0, 0, 0];
+            }
+            let t = (f32::from(d.saturating_sub(near)) / span).clamp(0.0, 1.0);
+            // Piecewise-linear hue ramp: red -> yellow -> green -> cyan -> blue.
+            let seg = t * 4.0;
+            let f = seg.fract();
+            let (r, g, b) = match seg as u32 {
+                0 => (1.0, f, 0.0),
+                1 => (1.0 - f, 1.0, 0.0),
+                2 => (0.0, 1.0, f),
+                3 => (0.0, 1.0 - f, 1.0),
+                _ => (0.0, 0.0, 1.0),
+            };
+            [(r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8]
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn depth_round_trip_and_errors_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let img = DepthImage {
+            width: 3,
+            height: 2,
+            data: vec![0, 1, 300, 65535, 1000, 7],
+        };
+        let path = dir.path().join("d.png");
+        write_depth_png(&path, &img).unwrap();
+        assert_eq!(read_depth_png(&path).unwrap(), img);
+        let rgb = dir.path().join("c.png");
+        write_rgb_png(&rgb, 1, 1, &[[1, 2, 3]]).unwrap();
+        let e = read_depth_png(&rgb).unwrap_err().to_string();
+        assert!(e.contains("c.png") && e.contains("16-bit"), "{e}");
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        let e = read_depth_png(&path).unwrap_err().to_string();
+        assert!(e.contains("d.png"), "{e}");
+        assert!(
+            read_depth_png(dir.path().join("none.png"))
+                .unwrap_err()
+                .to_string()
+                .contains("none.png")
+        );
+    }
+}
