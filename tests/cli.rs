@@ -227,3 +227,188 @@ fn errors_name_the_file_and_exit_nonzero() {
     let o = teabud(&["pose", d.path().join("missing.ply").to_str().unwrap()]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("missing.ply"));
 }
+
+#[test]
+fn cloud_filters_write_what_they_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.ply");
+    let o = teabud(&[
+        "cloud",
+        "radius",
+        &sample(),
+        out.to_str().unwrap(),
+        "--radius",
+        "0.003",
+        "--min-points",
+        "5",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let kept = teabud::cloud::ply::read(&out).unwrap().len();
+    let total = teabud::cloud::ply::read(sample()).unwrap().len();
+    assert!(String::from_utf8_lossy(&o.stdout).contains(&format!("kept {kept} of {total} points")));
+    assert!(kept > 0 && kept < total);
+
+    let labels = dir.path().join("labels.txt");
+    let o = teabud(&[
+        "cloud",
+        "dbscan",
+        &sample(),
+        "--eps",
+        "0.003",
+        "--min-points",
+        "8",
+        "--labels",
+        labels.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&labels).unwrap();
+    let l: Vec<i32> = text.lines().map(|s| s.parse().unwrap()).collect();
+    assert_eq!(l.len(), total, "one label per input point");
+    assert!(l.iter().all(|&x| x >= -1) && l.contains(&0));
+
+    let o = teabud(&[
+        "cloud",
+        "voxel",
+        &sample(),
+        out.to_str().unwrap(),
+        "--size",
+        "0.004,0.004,0.004",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(teabud::cloud::ply::read(&out).unwrap().len() < total);
+}
+
+#[test]
+fn cloud_filter_errors_name_the_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.ply");
+    let o = teabud(&[
+        "cloud",
+        "radius",
+        &sample(),
+        out.to_str().unwrap(),
+        "--radius",
+        "-1",
+        "--min-points",
+        "5",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--radius"));
+    let bad = dir.path().join("nan.ply");
+    std::fs::write(&bad, "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\nnan 0 1\n").unwrap();
+    let o = teabud(&[
+        "cloud",
+        "dbscan",
+        bad.to_str().unwrap(),
+        "--eps",
+        "0.01",
+        "--min-points",
+        "2",
+        "--labels",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("nan.ply") && e.contains("vertex 1"), "{e}");
+    let o = teabud(&[
+        "cloud",
+        "voxel",
+        &sample(),
+        out.to_str().unwrap(),
+        "--size",
+        "0.002,0,0.001",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn synthetic_detections_are_extracted_by_the_cloud_extract_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let o = teabud(&[
+        "synth",
+        "detections",
+        d.to_str().unwrap(),
+        "--n",
+        "2",
+        "--seed",
+        "4",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let det: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("detections.json")).unwrap()).unwrap();
+    let frame = &det["frames"][0];
+    let bbox: Vec<String> = frame["box"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.to_string())
+        .collect();
+    let depth = d.join(frame["depth"].as_str().unwrap());
+    let (ply, png) = (d.join("bud.ply"), d.join("bud.png"));
+    let v = json(&teabud(&[
+        "cloud",
+        "extract",
+        depth.to_str().unwrap(),
+        "--camera",
+        d.join("camera.json").to_str().unwrap(),
+        "--box",
+        &bbox.join(","),
+        "--out",
+        ply.to_str().unwrap(),
+        "--annotate",
+        png.to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(v["status"], "ok");
+    let n = v["points"].as_u64().unwrap() as usize;
+    assert!((30..=800).contains(&n), "{n} points");
+    assert_eq!(teabud::cloud::ply::read(&ply).unwrap().len(), n);
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+    // A box with no depth under it is a result, not an error.
+    let zeros = d.join("zeros.png");
+    teabud::source::image::write_depth_png(
+        &zeros,
+        &teabud::source::image::DepthImage {
+            width: 640,
+            height: 480,
+            data: vec![0; 640 * 480],
+        },
+    )
+    .unwrap();
+    let v = json(&teabud(&[
+        "cloud",
+        "extract",
+        zeros.to_str().unwrap(),
+        "--camera",
+        d.join("camera.json").to_str().unwrap(),
+        "--box",
+        "10,10,50,50",
+        "--json",
+    ]));
+    assert_eq!(v["status"], "no_cloud");
+    assert!(v["reason"].as_str().unwrap().contains("no valid depth"));
+    // A depth image of the wrong size names both files.
+    let small = d.join("small.png");
+    teabud::source::image::write_depth_png(
+        &small,
+        &teabud::source::image::DepthImage {
+            width: 4,
+            height: 4,
+            data: vec![0; 16],
+        },
+    )
+    .unwrap();
+    let o = teabud(&[
+        "cloud",
+        "extract",
+        small.to_str().unwrap(),
+        "--camera",
+        d.join("camera.json").to_str().unwrap(),
+        "--box",
+        "1,1,3,3",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("small.png") && e.contains("camera.json"), "{e}");
+}

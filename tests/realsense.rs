@@ -174,3 +174,78 @@ fn alignment_of_the_real_d435_recording_equals_the_sdk() {
     );
     assert!(interior <= 10, "{interior} pixels differ inside the image");
 }
+
+#[test]
+fn the_real_d435_frame_gives_clouds_at_the_border_and_no_cloud_in_holes() {
+    use teabud::cloud::extract::{DepthView, ExtractParams, Extractor, NoCloud};
+    use teabud::source::camera_file::CameraFile;
+    let cam = CameraFile::load(Path::new(DIR).join("d435_camera.json")).unwrap();
+    assert!(!cam.aligned);
+    let (_, _, depth) = read_png_u16("d435_depth.png");
+    let mut aligned = Vec::new();
+    Aligner::new()
+        .align(
+            &depth,
+            &cam.depth,
+            cam.depth_scale,
+            &cam.depth_to_color,
+            &cam.color,
+            &mut aligned,
+        )
+        .unwrap();
+    // The office is 1.2-2 m away: widen the range and the radii for it.
+    let params = ExtractParams {
+        max_depth_m: 3.0,
+        behind_m: 0.2,
+        ..ExtractParams::default()
+    };
+    let mut ex = Extractor::new();
+    let mut out = Vec::new();
+    let view = DepthView {
+        data: &aligned,
+        scale: cam.depth_scale,
+    };
+    // A box hanging over the top-left corner.
+    let stats = ex
+        .extract(
+            view,
+            &cam.color,
+            [-30.0, -30.0, 60.0, 60.0],
+            &params,
+            &mut out,
+        )
+        .unwrap();
+    assert_eq!(&stats.pixels_box[..2], &[0, 0]);
+    assert!(out.len() >= 30 && out.len() <= 800);
+    // A box over the frame's largest hole (aligned depth 0): a no-cloud result.
+    let w = cam.color.width as usize;
+    let (mut best, mut best_len) = ((0, 0), 0);
+    for v in 0..cam.color.height as usize {
+        let mut run = 0;
+        for u in 0..w {
+            run = if aligned[v * w + u] == 0 { run + 1 } else { 0 };
+            if run > best_len {
+                (best, best_len) = ((u + 1 - run, v), run);
+            }
+        }
+    }
+    assert!(best_len >= 4, "the frame has holes");
+    let (u, v) = best;
+    let hole = [
+        u as f32 + 0.5,
+        v as f32,
+        (u + best_len) as f32 - 0.5,
+        v as f32 + 1.0,
+    ];
+    let params = ExtractParams {
+        box_margin: 0.0,
+        ..params
+    };
+    assert!(
+        matches!(
+            ex.extract(view, &cam.color, hole, &params, &mut out),
+            Err(NoCloud::NoDepth { .. })
+        ),
+        "{hole:?}"
+    );
+}
