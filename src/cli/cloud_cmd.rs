@@ -50,7 +50,8 @@ pub struct ExtractCmd {
     /// Write the bud's cloud (after the voxel filter) here, PLY.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Write a picture here (PNG): the aligned depth, the box, the bud's pixels in green.
+    /// Write a picture here (PNG): the aligned depth (near red to far blue, black holes),
+    /// the box in white, the bud's pixels in magenta.
     #[arg(long)]
     annotate: Option<PathBuf>,
     /// Run the chain this many times and report the median time (for benchmarking).
@@ -147,7 +148,7 @@ impl ExtractCmd {
             let mut rgb = colorize_depth(&aligned, near, far);
             for &k in ex.cluster_pixels() {
                 let c = &mut rgb[k as usize];
-                *c = [c[0] / 4, 200u8.saturating_add(c[1] / 5), c[2] / 4];
+                *c = [255, c[1] / 5, 255];
             }
             draw_box(
                 &mut rgb,
