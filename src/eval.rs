@@ -97,6 +97,32 @@ pub struct Trial {
     pub truncated: bool,
 }
 
+impl Trial {
+    /// The trial of one estimate (or of its failure) against the true pose.
+    pub fn of(
+        result: &Result<crate::pose::Estimate, crate::pose::EstimateError>,
+        truth: &Pose,
+    ) -> Self {
+        match result {
+            Ok(e) => Trial {
+                deviation: Some(Deviation::between(&e.pose, truth)),
+                time_ms: e.elapsed.as_secs_f64() * 1e3,
+                points_used: e.points_used,
+                truncated: e.truncated,
+            },
+            Err(_) => Trial::FAILED,
+        }
+    }
+
+    /// A cloud that gave no estimate.
+    pub const FAILED: Trial = Trial {
+        deviation: None,
+        time_ms: 0.0,
+        points_used: 0,
+        truncated: false,
+    };
+}
+
 /// Summarises trials of one method.
 pub fn summarise(method: &str, trials: &[Trial]) -> Summary {
     let ok: Vec<Deviation> = trials.iter().filter_map(|t| t.deviation).collect();
@@ -183,20 +209,8 @@ pub fn extraction_trial(
         up: scene.up,
         ..*pose
     };
-    let mut run = |points: &[crate::cloud::Point]| match estimator.estimate(points, &pose) {
-        Ok(e) => Trial {
-            deviation: Some(Deviation::between(&e.pose, &truth)),
-            time_ms: e.elapsed.as_secs_f64() * 1e3,
-            points_used: e.points_used,
-            truncated: e.truncated,
-        },
-        Err(_) => Trial {
-            deviation: None,
-            time_ms: 0.0,
-            points_used: 0,
-            truncated: false,
-        },
-    };
+    let mut run =
+        |points: &[crate::cloud::Point]| Trial::of(&estimator.estimate(points, &pose), &truth);
     let depth = DepthView {
         data: &scene.depth,
         scale: scene.depth_scale,
@@ -223,12 +237,7 @@ pub fn extraction_trial(
         recall = hits as f64 / in_box.max(1) as f64;
         run(&cloud)
     } else {
-        Trial {
-            deviation: None,
-            time_ms: 0.0,
-            points_used: 0,
-            truncated: false,
-        }
+        Trial::FAILED
     };
     let ideal_cloud: Vec<crate::cloud::Point> = (0..scene.depth.len())
         .filter(|&k| scene.owner[k] == target)

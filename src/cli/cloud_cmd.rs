@@ -63,18 +63,7 @@ pub struct ExtractCmd {
 }
 
 fn parse_box(s: &str) -> Result<[f32; 4], String> {
-    let v: Vec<f32> = s
-        .split(',')
-        .map(|t| {
-            t.trim()
-                .parse::<f32>()
-                .map_err(|_| format!("`{t}` is not a number"))
-        })
-        .collect::<Result<_, _>>()?;
-    match v[..] {
-        [a, b, c, d] if v.iter().all(|x| x.is_finite()) => Ok([a, b, c, d]),
-        _ => Err(format!("expected four numbers \"x1,y1,x2,y2\", got `{s}`")),
-    }
+    super::parse_floats(s, "x1,y1,x2,y2")
 }
 
 impl ExtractCmd {

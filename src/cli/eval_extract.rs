@@ -66,6 +66,7 @@ impl EvalExtractCmd {
             None => ExtractParams::default(),
         };
         params.validate()?;
+        super::check_noise(self.noise)?;
         let pose = self.pose.params(Method::Opvsm)?;
         let scene_params = BoxSceneParams {
             noise_mm: self.noise,

@@ -7,7 +7,7 @@ use teabud::cloud::ply;
 use teabud::eval::{GroundTruth, Summary, Trial, summarise};
 use teabud::pose::init::Init;
 use teabud::pose::refine::Refine;
-use teabud::pose::{Deviation, Method, PoseEstimator, PoseParams};
+use teabud::pose::{Method, PoseEstimator, PoseParams};
 
 use super::PoseArgs;
 
@@ -96,26 +96,11 @@ impl EvalPoseCmd {
             let trials: Vec<Trial> = clouds
                 .iter()
                 .map(|(pts, truth, up)| {
-                    match est.estimate(
-                        &pts.points,
-                        &PoseParams {
-                            up: up.unwrap_or(params.up),
-                            ..params
-                        },
-                    ) {
-                        Ok(e) => Trial {
-                            deviation: Some(Deviation::between(&e.pose, truth)),
-                            time_ms: e.elapsed.as_secs_f64() * 1e3,
-                            points_used: e.points_used,
-                            truncated: e.truncated,
-                        },
-                        Err(_) => Trial {
-                            deviation: None,
-                            time_ms: 0.0,
-                            points_used: 0,
-                            truncated: false,
-                        },
-                    }
+                    let params = PoseParams {
+                        up: up.unwrap_or(params.up),
+                        ..params
+                    };
+                    Trial::of(&est.estimate(&pts.points, &params), truth)
                 })
                 .collect();
             summaries.push(summarise(name, &trials));

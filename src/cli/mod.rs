@@ -135,6 +135,11 @@ impl PoseArgs {
 
 /// Parses "x,y,z" (metres).
 pub fn parse_vec3(s: &str) -> Result<[f32; 3], String> {
+    parse_floats(s, "x,y,z")
+}
+
+/// Parses `N` comma-separated finite numbers; `shape` names them in the error.
+pub fn parse_floats<const N: usize>(s: &str, shape: &str) -> Result<[f32; N], String> {
     let v: Vec<f32> = s
         .split(',')
         .map(|t| {
@@ -143,11 +148,20 @@ pub fn parse_vec3(s: &str) -> Result<[f32; 3], String> {
                 .map_err(|_| format!("`{t}` is not a number"))
         })
         .collect::<Result<_, _>>()?;
-    match v.as_slice() {
-        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok([*x, *y, *z]),
+    match <[f32; N]>::try_from(v) {
+        Ok(a) if a.iter().all(|c| c.is_finite()) => Ok(a),
         _ => Err(format!(
-            "expected three finite numbers \"x,y,z\", got `{s}`"
+            "expected {N} finite numbers \"{shape}\", got `{s}`"
         )),
+    }
+}
+
+/// Checks a `--noise` value (millimetres).
+pub fn check_noise(noise: f64) -> anyhow::Result<()> {
+    if noise.is_finite() && noise >= 0.0 {
+        Ok(())
+    } else {
+        anyhow::bail!("--noise {noise} must be a non-negative number of millimetres")
     }
 }
 

@@ -78,12 +78,7 @@ impl DetectionsCmd {
         if !(lo > 0.05 && hi > lo) {
             anyhow::bail!("--distance {lo},{hi}: need 0.05 < MIN < MAX");
         }
-        if !(self.noise.is_finite() && self.noise >= 0.0) {
-            anyhow::bail!(
-                "--noise {} must be a non-negative number of millimetres",
-                self.noise
-            );
-        }
+        super::check_noise(self.noise)?;
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating {}", self.out.display()))?;
         let params = BoxSceneParams {
@@ -174,12 +169,7 @@ impl SynthCmd {
 
 impl CloudsCmd {
     fn run(self) -> anyhow::Result<ExitCode> {
-        if !(self.noise.is_finite() && self.noise >= 0.0) {
-            anyhow::bail!(
-                "--noise {} must be a non-negative number of millimetres",
-                self.noise
-            );
-        }
+        super::check_noise(self.noise)?;
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating {}", self.out.display()))?;
         let params = CloudSynthParams {
