@@ -95,6 +95,46 @@ pub fn read_depth_png(path: impl AsRef<Path>) -> Result<DepthImage, ImageError> 
     })
 }
 
+/// Reads an 8-bit RGB (or RGBA, alpha dropped) PNG.
+pub fn read_rgb_png(path: impl AsRef<Path>) -> Result<(u32, u32, Vec<u8>), ImageError> {
+    let path = path.as_ref();
+    let file = std::fs::File::open(path).map_err(|source| ImageError::Io {
+        path: path.into(),
+        source,
+    })?;
+    let decode = |e: png::DecodingError| ImageError::Decode {
+        path: path.into(),
+        message: e.to_string(),
+    };
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .map_err(decode)?;
+    let (color, bits) = reader.output_color_type();
+    if !matches!(color, png::ColorType::Rgb | png::ColorType::Rgba) || bits != png::BitDepth::Eight
+    {
+        return Err(ImageError::Decode {
+            path: path.into(),
+            message: format!("a colour image must be 8-bit RGB, this one is {color:?} {bits:?}"),
+        });
+    }
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| ImageError::Decode {
+            path: path.into(),
+            message: "image too large".into(),
+        })?;
+    let mut buf = vec![0; size];
+    let info = reader.next_frame(&mut buf).map_err(decode)?;
+    buf.truncate(info.buffer_size());
+    if color == png::ColorType::Rgba {
+        buf = buf
+            .chunks_exact(4)
+            .flat_map(|p| [p[0], p[1], p[2]])
+            .collect();
+    }
+    Ok((info.width, info.height, buf))
+}
+
 fn write_png(
     path: &Path,
     width: u32,
@@ -139,14 +179,23 @@ pub fn write_rgb_png(
     height: u32,
     rgb: &[[u8; 3]],
 ) -> Result<(), ImageError> {
-    let bytes: Vec<u8> = rgb.iter().flatten().copied().collect();
+    write_rgb_bytes_png(path, width, height, rgb.as_flattened())
+}
+
+/// Writes an 8-bit RGB PNG from packed bytes (`3 * width * height`).
+pub fn write_rgb_bytes_png(
+    path: impl AsRef<Path>,
+    width: u32,
+    height: u32,
+    rgb: &[u8],
+) -> Result<(), ImageError> {
     write_png(
         path.as_ref(),
         width,
         height,
         png::ColorType::Rgb,
         png::BitDepth::Eight,
-        &bytes,
+        rgb,
     )
 }
 

@@ -1,6 +1,12 @@
-//! Frame and cloud sources: recordings' files (camera description, depth images) and
-//! synthetic data with ground truth.
+//! Frame and cloud sources: recordings (ROS 1 bags as librealsense writes them, the plain
+//! directory format), their camera description and images, and synthetic data with ground
+//! truth. [`frame::open`] tells a recording's kind from its content.
 
+pub mod bag;
 pub mod camera_file;
+pub mod dir;
+pub mod frame;
 pub mod image;
 pub mod synth;
+
+pub use frame::{FrameSource, RgbdFrame, SourceError, StreamInfo, open};

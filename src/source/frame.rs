@@ -1,0 +1,153 @@
+//! The frame type every source delivers, and the interface the pipeline pulls frames from.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use serde::Serialize;
+
+use crate::cloud::camera::{Extrinsics, Intrinsics};
+
+/// An 8-bit RGB image, row-major, 3 bytes per pixel.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ColorImage {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// `width * height * 3` bytes.
+    pub rgb: Vec<u8>,
+}
+
+/// One RGB-D frame: a depth image and the colour image paired with it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RgbdFrame {
+    /// Position in the recording (0, 1, ..).
+    pub seq: u64,
+    /// The depth frame's timestamp, milliseconds (device clock).
+    pub depth_timestamp_ms: f64,
+    /// The colour frame's timestamp, milliseconds, if there is a colour frame.
+    pub color_timestamp_ms: Option<f64>,
+    /// Colour, shared between frames paired with the same colour frame.
+    pub color: Option<Arc<ColorImage>>,
+    /// Depth, raw units of `depth_scale`, row-major, 0 where invalid.
+    pub depth: Vec<u16>,
+    /// Metres per depth unit.
+    pub depth_scale: f32,
+    /// Depth stream intrinsics (the colour stream's when aligned).
+    pub depth_intrinsics: Intrinsics,
+    /// Colour stream intrinsics.
+    pub color_intrinsics: Intrinsics,
+    /// Depth-to-colour extrinsics.
+    pub depth_to_color: Extrinsics,
+    /// Depth already aligned to colour.
+    pub aligned: bool,
+}
+
+/// What a source knows about its streams before delivering frames.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StreamInfo {
+    /// The recording's kind (`bag`, `db3`, `dir`, ...).
+    pub kind: &'static str,
+    /// Depth stream intrinsics.
+    pub depth: Intrinsics,
+    /// Colour stream intrinsics, if the recording has colour.
+    pub color: Option<Intrinsics>,
+    /// Metres per depth unit.
+    pub depth_scale: f32,
+    /// Depth-to-colour extrinsics.
+    pub depth_to_color: Extrinsics,
+    /// Depth already aligned to colour.
+    pub aligned: bool,
+}
+
+/// A recording that cannot be read, naming the file and where.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    /// The file cannot be opened or read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Not a recording teabud knows.
+    #[error("{path}: not a recording teabud reads ({why})")]
+    Unknown {
+        /// The file.
+        path: PathBuf,
+        /// What was found.
+        why: String,
+    },
+    /// Damaged or not as the format says, at a byte offset.
+    #[error("{path}: at byte {offset}: {message}")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// Byte offset in the file (of the record or chunk that is damaged).
+        offset: u64,
+        /// What is wrong.
+        message: String,
+    },
+    /// Readable, but missing something teabud needs (a stream, intrinsics).
+    #[error("{path}: {message}")]
+    Missing {
+        /// The file.
+        path: PathBuf,
+        /// What is missing.
+        message: String,
+    },
+}
+
+/// A source of frames: recordings, the synthetic renderer, the camera.
+pub trait FrameSource: Send {
+    /// The streams.
+    fn info(&self) -> &StreamInfo;
+    /// The next frame, `None` at the end. After an error the source may still deliver
+    /// nothing more; frames before the error were delivered.
+    fn next_frame(&mut self) -> Option<Result<RgbdFrame, SourceError>>;
+}
+
+/// Opens a recording by path; its kind is told from its content (a directory with
+/// `camera.json`, a ROS 1 bag, a ROS 2 sqlite bag or its directory).
+pub fn open(path: impl AsRef<Path>) -> Result<Box<dyn FrameSource>, SourceError> {
+    let path = path.as_ref();
+    if path.is_dir() {
+        if path.join("camera.json").is_file() {
+            return Ok(Box::new(super::dir::DirSource::open(path)?));
+        }
+        return Err(SourceError::Unknown {
+            path: path.into(),
+            why: "a directory without camera.json".into(),
+        });
+    }
+    let mut head = [0u8; 16];
+    let n = {
+        use std::io::Read;
+        let mut f = std::fs::File::open(path).map_err(|source| SourceError::Io {
+            path: path.into(),
+            source,
+        })?;
+        let mut n = 0;
+        while n < head.len() {
+            match f.read(&mut head[n..]) {
+                Ok(0) => break,
+                Ok(k) => n += k,
+                Err(source) => {
+                    return Err(SourceError::Io {
+                        path: path.into(),
+                        source,
+                    });
+                }
+            }
+        }
+        n
+    };
+    if head[..n].starts_with(super::bag::MAGIC) {
+        return Ok(Box::new(super::bag::BagSource::open(path)?));
+    }
+    Err(SourceError::Unknown {
+        path: path.into(),
+        why: format!("starts with {:?}", String::from_utf8_lossy(&head[..n])),
+    })
+}
