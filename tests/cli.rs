@@ -412,3 +412,82 @@ fn synthetic_detections_are_extracted_by_the_cloud_extract_command() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("small.png") && e.contains("camera.json"), "{e}");
 }
+
+#[test]
+fn frames_info_and_export_of_the_real_d435_bag() {
+    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/realsense");
+    let bag = fixtures.join("single_depth_color_640x480.bag");
+    let v = json(&teabud(&[
+        "frames",
+        "info",
+        bag.to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(v["kind"], "bag");
+    assert_eq!(
+        (v["depth_frames"].as_u64(), v["color_frames"].as_u64()),
+        (Some(2), Some(1))
+    );
+    assert_eq!(v["depth"]["fx"].as_f64().unwrap() as f32, 390.431_46);
+    assert!((v["duration_s"].as_f64().unwrap() - 0.166_676).abs() < 1e-6);
+
+    let dir = tempfile::tempdir().unwrap();
+    let (raw, aligned) = (dir.path().join("raw"), dir.path().join("aligned"));
+    for (out, flag) in [(&raw, None), (&aligned, Some("--align"))] {
+        let mut args = vec![
+            "frames",
+            "export",
+            bag.to_str().unwrap(),
+            out.to_str().unwrap(),
+        ];
+        args.extend(flag);
+        let o = teabud(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        assert!(out.join("000001.preview.png").is_file());
+    }
+    // Without --align the depth pixels are exactly the recorded ones (pyrealsense2 exported
+    // the same second frame); with it, exactly the SDK's aligned frame.
+    let read = |p: &Path| teabud::source::image::read_depth_png(p).unwrap().data;
+    assert_eq!(
+        read(&raw.join("000001.depth.png")),
+        read(&fixtures.join("d435_depth.png"))
+    );
+    assert_eq!(
+        read(&aligned.join("000001.depth.png")),
+        read(&fixtures.join("d435_aligned.png"))
+    );
+    let v = json(&teabud(&[
+        "frames",
+        "info",
+        aligned.to_str().unwrap(),
+        "--json",
+    ]));
+    assert_eq!(
+        (v["kind"].as_str(), v["aligned"].as_bool()),
+        (Some("dir"), Some(true))
+    );
+    assert_eq!(v["depth"], v["color"]);
+
+    // Not a recording, and a truncated one: errors naming the file.
+    let o = teabud(&[
+        "frames",
+        "info",
+        fixtures.join("d435_camera.json").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("d435_camera.json"));
+    let cut = dir.path().join("cut.bag");
+    let bytes = std::fs::read(&bag).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() - 100_000]).unwrap();
+    let o = teabud(&["frames", "info", cut.to_str().unwrap()]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(2), "{out}");
+    assert!(
+        out.contains("stopped early") && out.contains("cut.bag") && out.contains("at byte"),
+        "{out}"
+    );
+    assert!(
+        out.contains("1 depth frames"),
+        "the frame before the damage is delivered: {out}"
+    );
+}

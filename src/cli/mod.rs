@@ -4,6 +4,7 @@
 mod cloud_cmd;
 mod eval_extract;
 mod eval_pose;
+mod frames_cmd;
 mod loss_cmd;
 mod pose_cmd;
 mod svg;
@@ -38,6 +39,9 @@ enum Command {
     EvalPose(eval_pose::EvalPoseCmd),
     /// Synthetic detections through cloud extraction and pose, against their truth.
     EvalExtract(eval_extract::EvalExtractCmd),
+    /// Recordings: what they hold, and export to the directory format.
+    #[command(subcommand)]
+    Frames(frames_cmd::FramesCmd),
     /// The cloud filters one at a time on PLY files (radius outlier, DBSCAN, voxel).
     #[command(subcommand)]
     Cloud(cloud_cmd::CloudCmd),
@@ -175,5 +179,6 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::Synth(c) => c.run(),
         Command::Cloud(c) => c.run(),
         Command::EvalExtract(c) => c.run(),
+        Command::Frames(c) => c.run(),
     }
 }
