@@ -358,10 +358,8 @@ fn read_binary(
                         if body.len() - pos < s {
                             return Err(truncated(el, i, pos));
                         }
-                        if is_vertex {
-                            if let Some(a) = slots.iter().position(|&x| x == pi) {
-                                vals[a] = ty.read(&body[pos..], enc);
-                            }
+                        if is_vertex && let Some(a) = slots.iter().position(|&x| x == pi) {
+                            vals[a] = ty.read(&body[pos..], enc);
                         }
                         pos += s;
                     }
