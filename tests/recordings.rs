@@ -297,3 +297,129 @@ fn parse(header: &[u8]) -> Vec<(Vec<u8>, Vec<u8>)> {
     }
     fields
 }
+
+#[derive(Deserialize)]
+struct SwReference {
+    depth: teabud::cloud::camera::Intrinsics,
+    color: teabud::cloud::camera::Intrinsics,
+    depth_scale: f32,
+    depth_to_color: teabud::cloud::camera::Extrinsics,
+    frames: SwFrames,
+}
+
+#[derive(Deserialize)]
+struct SwFrames {
+    depth: Vec<SwFrame>,
+    color: Vec<SwFrame>,
+}
+
+#[derive(Deserialize)]
+struct SwFrame {
+    timestamp_ms: f64,
+    pixels: Vec<u32>,
+}
+
+/// A .db3 the real SDK wrote (`tools/make_db3_fixture.py`: pyrealsense2 2.59 software device
+/// and rs.recorder): identical pixels, intrinsics, timestamps; extrinsics within f32.
+#[test]
+fn a_db3_written_by_the_sdk_reads_back_with_identical_pixels() {
+    let r: SwReference = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(DIR).join("sw_device_reference.json")).unwrap(),
+    )
+    .unwrap();
+    let path = Path::new(DIR).join("sw_device.db3");
+    let mut src = open(&path).unwrap();
+    let info = src.info().clone();
+    assert_eq!(info.kind, "db3");
+    assert_eq!(info.depth, r.depth);
+    assert_eq!(info.color, Some(r.color));
+    assert_eq!(info.depth_scale, r.depth_scale);
+    for (a, b) in info
+        .depth_to_color
+        .rotation
+        .iter()
+        .zip(&r.depth_to_color.rotation)
+    {
+        assert!(
+            (a - b).abs() < 2e-6,
+            "{:?} vs {:?}",
+            info.depth_to_color,
+            r.depth_to_color
+        );
+    }
+    for (a, b) in info
+        .depth_to_color
+        .translation
+        .iter()
+        .zip(&r.depth_to_color.translation)
+    {
+        assert!(
+            (a - b).abs() < 1e-6,
+            "{:?} vs {:?}",
+            info.depth_to_color,
+            r.depth_to_color
+        );
+    }
+    let frames = all_frames(src.as_mut());
+    assert_eq!(frames.len(), r.frames.depth.len());
+    for (k, (f, want)) in frames.iter().zip(&r.frames.depth).enumerate() {
+        assert_eq!(f.depth_timestamp_ms, want.timestamp_ms);
+        let want_px: Vec<u16> = want.pixels.iter().map(|&p| p as u16).collect();
+        assert_eq!(f.depth, want_px, "depth frame {k}");
+        let c = f.color.as_ref().expect("colour");
+        assert_eq!(f.color_timestamp_ms, Some(r.frames.color[k].timestamp_ms));
+        let want_rgb: Vec<u8> = r.frames.color[k].pixels.iter().map(|&p| p as u8).collect();
+        assert_eq!(c.rgb, want_rgb, "colour frame {k}");
+    }
+}
+
+#[test]
+fn damaged_db3_files_give_errors_not_panics() {
+    let bytes = std::fs::read(Path::new(DIR).join("sw_device.db3")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("damaged.db3");
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let cuts = (1..40).map(|k| bytes.len() * k / 40);
+    let flips = (0..120).map(|_| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    });
+    let mut variants: Vec<Vec<u8>> = cuts.map(|c| bytes[..c].to_vec()).collect();
+    for s in flips.collect::<Vec<_>>() {
+        let mut d = bytes.clone();
+        let at = (s % d.len() as u64) as usize;
+        d[at] ^= 1 << (s >> 61);
+        variants.push(d);
+    }
+    for v in variants {
+        std::fs::write(&path, &v).unwrap();
+        if let Ok(mut src) = open(&path) {
+            for f in std::iter::from_fn(|| src.next_frame()).take(10) {
+                if let Err(e) = f {
+                    assert!(e.to_string().contains("damaged.db3"), "{e}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn a_db3_exported_to_a_directory_reads_back_unchanged() {
+    let path = Path::new(DIR).join("sw_device.db3");
+    let frames = all_frames(open(&path).unwrap().as_mut());
+    let info = open(&path).unwrap().info().clone();
+    let dir = tempfile::tempdir().unwrap();
+    let camera = CameraFile {
+        depth_scale: info.depth_scale,
+        depth: info.depth,
+        color: info.color.unwrap(),
+        depth_to_color: info.depth_to_color,
+        aligned: false,
+    };
+    let mut w = DirWriter::create(dir.path(), &camera).unwrap();
+    frames.iter().for_each(|f| w.write(f).unwrap());
+    w.finish().unwrap();
+    assert_eq!(all_frames(open(dir.path()).unwrap().as_mut()), frames);
+}
