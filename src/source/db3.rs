@@ -161,8 +161,15 @@ fn string_msg(data: &[u8]) -> Result<String, String> {
     Cdr::new(data)?.string()
 }
 
-/// K and D of a CameraInfo, with its size.
-fn camera_info(data: &[u8]) -> Result<(u32, u32, Vec<f64>, Vec<f64>), String> {
+/// Size, K and D of a CameraInfo.
+struct CameraInfoMsg {
+    width: u32,
+    height: u32,
+    k: Vec<f64>,
+    d: Vec<f64>,
+}
+
+fn camera_info(data: &[u8]) -> Result<CameraInfoMsg, String> {
     let mut m = Cdr::new(data)?;
     m.header()?;
     let (height, width) = (m.u32()?, m.u32()?);
@@ -173,7 +180,12 @@ fn camera_info(data: &[u8]) -> Result<(u32, u32, Vec<f64>, Vec<f64>), String> {
     }
     let d = (0..nd).map(|_| m.f64()).collect::<Result<Vec<_>, _>>()?;
     let k = (0..9).map(|_| m.f64()).collect::<Result<Vec<_>, _>>()?;
-    Ok((width, height, k, d))
+    Ok(CameraInfoMsg {
+        width,
+        height,
+        k,
+        d,
+    })
 }
 
 fn tf_static(data: &[u8]) -> Result<Vec<(String, Isometry3<f64>)>, String> {
@@ -373,7 +385,7 @@ impl Db3Source {
         };
         let (mut depth_rows, mut color_rows) = (Vec::new(), Vec::new());
         let mut model = [None, None];
-        let mut k_d: [Option<(u32, u32, Vec<f64>, Vec<f64>)>; 2] = [None, None];
+        let mut k_d: [Option<CameraInfoMsg>; 2] = [None, None];
         let mut scale = None;
         let mut tf: HashMap<String, Isometry3<f64>> = HashMap::new();
         let mut st = db
@@ -465,7 +477,13 @@ impl Db3Source {
             message,
         };
         let intr = |i: usize| -> Result<Option<Intrinsics>, SourceError> {
-            let Some((w, h, k, d)) = &k_d[i] else {
+            let Some(CameraInfoMsg {
+                width,
+                height,
+                k,
+                d,
+            }) = &k_d[i]
+            else {
                 return Ok(None);
             };
             let name = model[i].as_deref().unwrap_or("None");
@@ -474,7 +492,7 @@ impl Db3Source {
                     "distortion model `{name}` is not supported"
                 )));
             }
-            intrinsics_from(*w, *h, name, k, d)
+            intrinsics_from(*width, *height, name, k, d)
                 .map(Some)
                 .map_err(missing)
         };
