@@ -423,3 +423,52 @@ fn a_db3_exported_to_a_directory_reads_back_unchanged() {
     w.finish().unwrap();
     assert_eq!(all_frames(open(dir.path()).unwrap().as_mut()), frames);
 }
+
+#[test]
+fn a_damaged_directory_recording_names_the_file_and_line() {
+    let frames = all_frames(open(bag()).unwrap().as_mut());
+    let info = open(bag()).unwrap().info().clone();
+    let dir = tempfile::tempdir().unwrap();
+    let camera = CameraFile {
+        depth_scale: info.depth_scale,
+        depth: info.depth,
+        color: info.color.unwrap(),
+        depth_to_color: info.depth_to_color,
+        aligned: false,
+    };
+    let mut w = DirWriter::create(dir.path(), &camera).unwrap();
+    frames.iter().for_each(|f| w.write(f).unwrap());
+    w.finish().unwrap();
+    let index = dir.path().join("frames.jsonl");
+    let text = std::fs::read_to_string(&index).unwrap();
+    // A broken second line: the error names frames.jsonl, its byte offset and line.
+    let first = text.lines().next().unwrap().len() + 1;
+    std::fs::write(&index, format!("{}{{\"seq\": oops}}\n", &text[..first])).unwrap();
+    let e = open(dir.path()).err().expect("an error").to_string();
+    assert!(
+        e.contains("frames.jsonl")
+            && e.contains(&format!("at byte {first}"))
+            && e.contains("line 2"),
+        "{e}"
+    );
+    // A missing depth image: the first frame is still delivered, then the error names it.
+    std::fs::write(&index, &text).unwrap();
+    std::fs::remove_file(dir.path().join("000001.depth.png")).unwrap();
+    let mut src = open(dir.path()).unwrap();
+    assert!(src.next_frame().unwrap().is_ok());
+    let e = src.next_frame().unwrap().unwrap_err().to_string();
+    assert!(e.contains("000001.depth.png"), "{e}");
+    // A camera.json with a bad value names the field.
+    std::fs::write(
+        dir.path().join("camera.json"),
+        std::fs::read_to_string(dir.path().join("camera.json"))
+            .unwrap()
+            .replacen("\"depth_scale\": 0.001", "\"depth_scale\": -1", 1),
+    )
+    .unwrap();
+    let e = open(dir.path()).err().expect("an error").to_string();
+    assert!(
+        e.contains("camera.json") && e.contains("depth_scale"),
+        "{e}"
+    );
+}

@@ -23,7 +23,7 @@
 //!
 //! Why not the `rosbag` crate: it memory-maps the file and reads it through the index at the
 //! end (a recording cut short by a power loss has none), and it decompresses through C
-//! libraries (lz4-sys, bzip2-sys); this reader is ~400 lines, streams, has no unsafe code, and
+//! libraries (lz4-sys, bzip2-sys); this reader streams, has no unsafe code, and
 //! uses pure-Rust decompressors (lz4_flex, bzip2 with libbz2-rs-sys) that cross-compile
 //! anywhere.
 

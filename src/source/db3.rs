@@ -353,9 +353,8 @@ impl Db3Source {
     /// Opens a `.db3` file, or a rosbag2 directory holding one.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, SourceError> {
         let path = path.as_ref().to_path_buf();
-        let db_err = |e: rusqlite::Error, what: &str| SourceError::Corrupt {
+        let db_err = |e: rusqlite::Error, what: &str| SourceError::Database {
             path: path.clone(),
-            offset: 0,
             message: format!("{what}: {e}"),
         };
         let db = Connection::open_with_flags(
@@ -378,9 +377,8 @@ impl Db3Source {
                 }
             }
         }
-        let corrupt = |id: i64, e: String| SourceError::Corrupt {
+        let corrupt = |id: i64, e: String| SourceError::Database {
             path: path.clone(),
-            offset: 0,
             message: format!("message row {id}: {e}"),
         };
         let (mut depth_rows, mut color_rows) = (Vec::new(), Vec::new());
@@ -535,14 +533,12 @@ impl Db3Source {
             .query_row("SELECT data FROM messages WHERE id = ?1", [row.id], |r| {
                 r.get(0)
             })
-            .map_err(|e| SourceError::Corrupt {
+            .map_err(|e| SourceError::Database {
                 path: self.path.clone(),
-                offset: 0,
                 message: format!("message row {}: {e}", row.id),
             })?;
-        decode_image(&data, depth, row.compressed).map_err(|e| SourceError::Corrupt {
+        decode_image(&data, depth, row.compressed).map_err(|e| SourceError::Database {
             path: self.path.clone(),
-            offset: 0,
             message: format!("message row {}: {e}", row.id),
         })
     }

@@ -89,6 +89,14 @@ pub enum SourceError {
         /// What is wrong.
         message: String,
     },
+    /// A damaged sqlite recording (ROS 2), naming the message row where known.
+    #[error("{path}: {message}")]
+    Database {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong, and where.
+        message: String,
+    },
     /// Readable, but missing something teabud needs (a stream, intrinsics).
     #[error("{path}: {message}")]
     Missing {
