@@ -255,3 +255,99 @@ pub fn extraction_trial(
         ideal: run(&ideal_cloud),
     }
 }
+
+/// Pose accuracy on clouds cut from rendered tea-field frames with their true boxes (the
+/// extraction chain, then the estimator), against the cloud-level generator's clouds seen
+/// by the same camera at the same distances: the check that the renderer's clouds are as
+/// realistic as the generator's.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SceneCheck {
+    /// Buds evaluated (visible at least `min_visible`, v0 at 0.2-0.6 m).
+    pub buds: usize,
+    /// Buds whose box gave no cloud.
+    pub no_cloud: usize,
+    /// Pose from the clouds cut from the frames.
+    pub rendered: Summary,
+    /// Pose from each bud's own measured pixels (a perfect cut of the same frames).
+    pub ideal: Summary,
+    /// Pose from as many cloud-level generator clouds.
+    pub generated: Summary,
+}
+
+/// Runs [`SceneCheck`] on `recordings` recordings (seeds `seed`, `seed + 1`, ..) of
+/// `frames` frames taken 8 cm apart.
+pub fn scene_check(
+    seed: u64,
+    recordings: u64,
+    frames: usize,
+    min_visible: f64,
+    scene: &crate::source::synth::scene::SceneParams,
+    extract: &crate::cloud::extract::ExtractParams,
+    pose: &crate::pose::PoseParams,
+) -> SceneCheck {
+    use crate::cloud::extract::{DepthView, Extractor};
+    use crate::source::synth::clouds::{CloudSynthParams, generate_one};
+    use crate::source::synth::scene::Scene;
+    let (mut ex, mut est) = (Extractor::new(), crate::pose::PoseEstimator::new());
+    let (mut rendered, mut ideal, mut no_cloud) = (Vec::new(), Vec::new(), 0);
+    let w = scene.camera.width as usize;
+    let mut cloud = Vec::new();
+    for r in 0..recordings {
+        let s = Scene::new(seed + r, frames * 8, scene);
+        for k in 0..frames {
+            let f = s.render(k * 8);
+            let view = DepthView {
+                data: &f.depth,
+                scale: scene.depth_unit_m as f32,
+            };
+            for b in f.buds.iter().filter(|b| b.visible >= min_visible) {
+                let v0 = b.vertices[0];
+                let d = (v0[0] * v0[0] + v0[1] * v0[1] + v0[2] * v0[2]).sqrt();
+                if !(0.2..=0.6).contains(&d) {
+                    continue;
+                }
+                let truth =
+                    Pose::from_vertices(&b.vertices).expect("generator gives a proper shoot");
+                let params = crate::pose::PoseParams { up: f.up, ..*pose };
+                let own: Vec<Point> = (0..f.depth.len())
+                    .filter(|&k| f.owner[k] == b.id && f.depth[k] > 0)
+                    .map(|k| {
+                        let z = f32::from(f.depth[k]) * scene.depth_unit_m as f32;
+                        scene.camera.deproject([(k % w) as f32, (k / w) as f32], z)
+                    })
+                    .collect();
+                ideal.push(Trial::of(&est.estimate(&own, &params), &truth));
+                match ex.extract(view, &scene.camera, b.bbox, extract, &mut cloud) {
+                    Ok(_) => rendered.push(Trial::of(&est.estimate(&cloud, &params), &truth)),
+                    Err(_) => {
+                        no_cloud += 1;
+                        rendered.push(Trial::FAILED);
+                    }
+                }
+            }
+        }
+    }
+    let cam = scene.camera;
+    let gen_params = CloudSynthParams {
+        noise_mm: scene.noise_mm,
+        distance_m: (0.2, 0.6),
+        focal_px: f64::from(cam.fx),
+        size: (cam.width, cam.height),
+        depth_unit_m: scene.depth_unit_m,
+    };
+    let generated: Vec<Trial> = (0..rendered.len() as u64)
+        .map(|i| {
+            let c = generate_one(seed ^ 0xC10D, i, &gen_params);
+            let truth = Pose::from_vertices(&c.vertices).expect("generator gives a proper shoot");
+            let params = crate::pose::PoseParams { up: c.up, ..*pose };
+            Trial::of(&est.estimate(&c.points, &params), &truth)
+        })
+        .collect();
+    SceneCheck {
+        buds: rendered.len(),
+        no_cloud,
+        rendered: summarise("rendered frames, true boxes", &rendered),
+        ideal: summarise("rendered frames, perfect cut", &ideal),
+        generated: summarise("cloud generator", &generated),
+    }
+}

@@ -2,8 +2,10 @@
 //! context naming the file and what failed.
 
 mod cloud_cmd;
+mod draw;
 mod eval_extract;
 mod eval_pose;
+mod eval_scene;
 mod frames_cmd;
 mod loss_cmd;
 mod pose_cmd;
@@ -39,6 +41,8 @@ enum Command {
     EvalPose(eval_pose::EvalPoseCmd),
     /// Synthetic detections through cloud extraction and pose, against their truth.
     EvalExtract(eval_extract::EvalExtractCmd),
+    /// Rendered tea-field frames (true boxes) against the cloud generator: pose accuracy.
+    EvalScene(eval_scene::EvalSceneCmd),
     /// Recordings: what they hold, and export to the directory format.
     #[command(subcommand)]
     Frames(frames_cmd::FramesCmd),
@@ -180,5 +184,6 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::Cloud(c) => c.run(),
         Command::EvalExtract(c) => c.run(),
         Command::Frames(c) => c.run(),
+        Command::EvalScene(c) => c.run(),
     }
 }

@@ -5,10 +5,18 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use teabud::cloud::ply;
 use teabud::eval::{GroundTruth, GtCloud};
+use teabud::pose::Pose;
+use teabud::source::RgbdFrame;
 use teabud::source::camera_file::CameraFile;
+use teabud::source::dir::DirWriter;
+use teabud::source::frame::ColorImage;
+use teabud::source::image::{colorize_depth, write_rgb_bytes_png, write_rgb_png};
+
+use super::draw::Canvas;
 use teabud::source::image::{DepthImage, write_depth_png};
 use teabud::source::synth::boxes::{BoxSceneParams, box_scene};
 use teabud::source::synth::clouds::{CloudSynthParams, generate_one};
+use teabud::source::synth::scene::{Scene, SceneParams};
 
 #[derive(Subcommand)]
 pub enum SynthCmd {
@@ -18,6 +26,244 @@ pub enum SynthCmd {
     /// other shoots, camera.json, and detections.json (detector-like box, true box and
     /// vertices per frame).
     Detections(DetectionsCmd),
+    /// A synthetic tea-field recording (directory format) with ground truth (gt.json): a
+    /// camera moving along a row of tea bushes with BL1 shoots.
+    Scene(SceneCmd),
+    /// A YOLO dataset of synthetic tea-field frames: images/, labels/, data.yaml.
+    Dataset(DatasetCmd),
+}
+
+#[derive(Args)]
+pub struct SceneCmd {
+    /// Output directory (created).
+    out: PathBuf,
+    /// Number of frames.
+    #[arg(long, default_value_t = 30)]
+    frames: usize,
+    /// Random seed: the same seed gives the same bytes.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Depth noise, mm (one sigma at 0.35 m).
+    #[arg(long, default_value_t = 1.0)]
+    noise: f64,
+    /// Keep every Nth frame of the camera's path (1: every frame, 10 mm apart).
+    #[arg(long, default_value_t = 1)]
+    every: usize,
+    /// Also draw a contact sheet of the first three frames here (PNG, half size): colour
+    /// with the true boxes (white; grey when less than 30 % visible) and pose axes (X red,
+    /// Y green, Z blue), the colourised depth beside it.
+    #[arg(long = "contact-sheet")]
+    contact_sheet: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct DatasetCmd {
+    /// Output directory (created).
+    out: PathBuf,
+    /// Number of images.
+    #[arg(long, default_value_t = 500)]
+    images: usize,
+    /// Random seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Boxes of buds less visible than this share are not labelled.
+    #[arg(long = "min-visible", default_value_t = 0.3)]
+    min_visible: f64,
+}
+
+/// Writes one recording of `frames` frames (every `every`th of the path) with its gt.json.
+pub fn write_scene(
+    out: &std::path::Path,
+    seed: u64,
+    frames: usize,
+    every: usize,
+    params: &SceneParams,
+) -> anyhow::Result<usize> {
+    let every = every.max(1);
+    let scene = Scene::new(seed, frames * every, params);
+    let cam = params.camera;
+    let camera = CameraFile {
+        depth_scale: params.depth_unit_m as f32,
+        depth: cam,
+        color: cam,
+        depth_to_color: Default::default(),
+        aligned: true,
+    };
+    let mut writer = DirWriter::create(out, &camera)?;
+    let mut gt_frames = Vec::new();
+    for k in 0..frames {
+        let f = scene.render(k * every);
+        let frame = RgbdFrame {
+            seq: k as u64,
+            depth_timestamp_ms: f.timestamp_ms,
+            color_timestamp_ms: Some(f.timestamp_ms),
+            color: Some(std::sync::Arc::new(ColorImage {
+                width: cam.width,
+                height: cam.height,
+                rgb: f.rgb,
+            })),
+            depth: f.depth,
+            depth_scale: params.depth_unit_m as f32,
+            depth_intrinsics: cam,
+            color_intrinsics: cam,
+            depth_to_color: Default::default(),
+            aligned: true,
+        };
+        writer.write(&frame)?;
+        gt_frames.push(serde_json::json!({"seq": k, "timestamp_ms": f.timestamp_ms, "up": f.up, "buds": f.buds}));
+    }
+    writer.finish()?;
+    let doc = serde_json::json!({"units": "m", "classes": ["bl1"], "noise_mm": params.noise_mm, "frames": gt_frames});
+    let path = out.join("gt.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&doc)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(scene.buds())
+}
+
+impl SceneCmd {
+    fn run(self) -> anyhow::Result<ExitCode> {
+        super::check_noise(self.noise)?;
+        let params = SceneParams {
+            noise_mm: self.noise,
+            ..Default::default()
+        };
+        write_scene(&self.out, self.seed, self.frames, self.every, &params)?;
+        eprintln!(
+            "wrote {} frames and gt.json to {}",
+            self.frames,
+            self.out.display()
+        );
+        if let Some(path) = &self.contact_sheet {
+            let scene = Scene::new(self.seed, self.frames * self.every.max(1), &params);
+            let cam = params.camera;
+            let mut sheet: Option<Canvas> = None;
+            for k in 0..self.frames.min(3) {
+                let f = scene.render(k * self.every.max(1));
+                let mut colour = Canvas::from_bytes(cam.width, cam.height, &f.rgb);
+                for b in &f.buds {
+                    colour.rect(
+                        b.bbox,
+                        if b.visible >= 0.3 {
+                            [255, 255, 255]
+                        } else {
+                            [150, 150, 150]
+                        },
+                    );
+                    if let Some(pose) = Pose::from_vertices(&b.vertices) {
+                        colour.axes(&pose, &cam, 0.012);
+                    }
+                }
+                let mut valid: Vec<u16> = f.depth.iter().copied().filter(|&d| d > 0).collect();
+                valid.sort_unstable();
+                let at = |q: f64| {
+                    valid
+                        .get(((valid.len() as f64 - 1.0) * q) as usize)
+                        .copied()
+                        .unwrap_or(0)
+                };
+                let depth = Canvas {
+                    width: cam.width as usize,
+                    height: cam.height as usize,
+                    rgb: colorize_depth(&f.depth, at(0.02), at(0.98)),
+                };
+                let row = colour.beside(&depth);
+                sheet = Some(match sheet {
+                    None => row,
+                    Some(s) => s.above(&row),
+                });
+            }
+            if let Some(s) = sheet.map(|s| s.half()) {
+                write_rgb_png(path, s.width as u32, s.height as u32, &s.rgb)?;
+            }
+        }
+        Ok(ExitCode::SUCCESS)
+    }
+}
+
+impl DatasetCmd {
+    fn run(self) -> anyhow::Result<ExitCode> {
+        if !(0.0..=1.0).contains(&self.min_visible) {
+            anyhow::bail!("--min-visible {} must be in 0..1", self.min_visible);
+        }
+        // Short recordings 8 cm between kept frames; whole recordings go to one side of the
+        // split (the second of every five to validation, so even a small set has one), so
+        // near-duplicate frames never straddle it.
+        const PER_RECORDING: usize = 10;
+        let params = SceneParams::default();
+        let cam = params.camera;
+        let (w, h) = (cam.width as f32, cam.height as f32);
+        for side in ["train", "val"] {
+            for d in ["images", "labels"] {
+                let dir = self.out.join(d).join(side);
+                std::fs::create_dir_all(&dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+            }
+        }
+        let (mut n, mut boxes) = (0, 0);
+        let mut recording = 0u64;
+        while n < self.images {
+            let scene = Scene::new(
+                self.seed.wrapping_mul(1000).wrapping_add(recording),
+                PER_RECORDING * 8,
+                &params,
+            );
+            let side = if recording % 5 == 1 { "val" } else { "train" };
+            for k in 0..PER_RECORDING {
+                if n == self.images {
+                    break;
+                }
+                let f = scene.render(k * 8);
+                let name = format!("{:06}", n);
+                let img = self
+                    .out
+                    .join("images")
+                    .join(side)
+                    .join(format!("{name}.png"));
+                write_rgb_bytes_png(&img, cam.width, cam.height, &f.rgb)?;
+                let mut label = String::new();
+                for b in f.buds.iter().filter(|b| b.visible >= self.min_visible) {
+                    let [x1, y1, x2, y2] = b.bbox;
+                    if x2 - x1 < 4.0 || y2 - y1 < 4.0 {
+                        continue;
+                    }
+                    label += &format!(
+                        "{} {:.6} {:.6} {:.6} {:.6}\n",
+                        b.class,
+                        (x1 + x2) / 2.0 / w,
+                        (y1 + y2) / 2.0 / h,
+                        (x2 - x1) / w,
+                        (y2 - y1) / h
+                    );
+                    boxes += 1;
+                }
+                let lab = self
+                    .out
+                    .join("labels")
+                    .join(side)
+                    .join(format!("{name}.txt"));
+                std::fs::write(&lab, label)
+                    .with_context(|| format!("writing {}", lab.display()))?;
+                n += 1;
+            }
+            recording += 1;
+        }
+        let yaml = format!(
+            "# teabud synth dataset --images {} --seed {} --min-visible {}\npath: {}\ntrain: images/train\nval: images/val\nnc: 1\nnames: [\"bl1\"]\n",
+            self.images,
+            self.seed,
+            self.min_visible,
+            std::path::absolute(&self.out)
+                .unwrap_or(self.out.clone())
+                .display()
+        );
+        let path = self.out.join("data.yaml");
+        std::fs::write(&path, yaml).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!(
+            "wrote {n} images with {boxes} boxes to {}",
+            self.out.display()
+        );
+        Ok(ExitCode::SUCCESS)
+    }
 }
 
 #[derive(Args)]
@@ -163,6 +409,8 @@ impl SynthCmd {
         match self {
             SynthCmd::Clouds(c) => c.run(),
             SynthCmd::Detections(c) => c.run(),
+            SynthCmd::Scene(c) => c.run(),
+            SynthCmd::Dataset(c) => c.run(),
         }
     }
 }

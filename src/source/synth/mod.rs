@@ -2,4 +2,5 @@
 
 pub mod boxes;
 pub mod clouds;
+pub mod scene;
 pub mod shoot;
