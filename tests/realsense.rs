@@ -194,9 +194,11 @@ fn the_real_d435_frame_gives_clouds_at_the_border_and_no_cloud_in_holes() {
         )
         .unwrap();
     // The office is 1.2-2 m away: widen the range and the radii for it.
+    // (A box on a bare wall is all background surface, so that step is off.)
     let params = ExtractParams {
         max_depth_m: 3.0,
         behind_m: 0.2,
+        background_tolerance_m: 0.0,
         ..ExtractParams::default()
     };
     let mut ex = Extractor::new();

@@ -59,7 +59,7 @@ def main():
         cam = json.loads((tmp / "camera.json").read_text())
         frame = min(det["frames"], key=lambda f: abs(f["valid_in_box"] - 10000))
         box = frame["box"]
-        (tmp / "bench.toml").write_text("[extract]\nbox_margin = 0.0\n")
+        (tmp / "bench.toml").write_text("[extract]\nbox_margin = 0.0\nbackground_tolerance_m = 0.0\n")
         rust = json.loads(subprocess.run(
             [exe, "cloud", "extract", tmp / frame["depth"], "--camera", tmp / "camera.json", "--box",
              ",".join(map(str, box)), "--config", tmp / "bench.toml", "--repeat", str(repeat * 4), "--json"],

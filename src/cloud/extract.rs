@@ -57,6 +57,11 @@ pub struct ExtractParams {
     pub dense_fraction: f32,
     /// Fewest pixels that must fall in the window.
     pub dense_min_pixels: usize,
+    /// Background surface removal: depth tolerance of the surface fitted to the box's outer
+    /// ring at 0.35 m (grows with the square of depth, as depth noise does), metres; points
+    /// less than 1.5 tolerances in front of the surface, or behind it, are dropped. 0 turns
+    /// the step off.
+    pub background_tolerance_m: f32,
     /// Kept in front of the nearest dense depth, metres.
     pub front_m: f32,
     /// Kept behind the nearest dense depth, metres.
@@ -88,6 +93,7 @@ impl Default for ExtractParams {
             dense_window_m: 0.005,
             dense_fraction: 0.03,
             dense_min_pixels: 10,
+            background_tolerance_m: 0.003,
             front_m: 0.01,
             behind_m: 0.035,
             radius_m: 0.004,
@@ -131,7 +137,11 @@ impl ExtractParams {
                 return err(field, format!("must be a positive number, got {v}"));
             }
         }
-        for (field, v) in [("front_m", self.front_m), ("behind_m", self.behind_m)] {
+        for (field, v) in [
+            ("front_m", self.front_m),
+            ("behind_m", self.behind_m),
+            ("background_tolerance_m", self.background_tolerance_m),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return err(field, format!("must be zero or positive, got {v}"));
             }
@@ -199,6 +209,12 @@ pub enum NoCloud {
         /// Pixels in the box.
         pixels: usize,
     },
+    /// Every valid pixel of the box lies on the background surface.
+    #[error("all {valid} valid pixels of the box lie on the background surface")]
+    AllBackground {
+        /// Valid pixels in the box.
+        valid: usize,
+    },
     /// No depth in the passthrough range.
     #[error("no depth of the box's {valid} valid pixels is in range")]
     OutOfRange {
@@ -230,6 +246,8 @@ pub struct ExtractStats {
     pub pixels: usize,
     /// Pixels with depth.
     pub valid: usize,
+    /// Whether a background surface was found in the box's outer ring (and removed).
+    pub background: bool,
     /// The nearest dense depth, metres.
     pub near_depth_m: f32,
     /// Points after the passthrough filter.
@@ -294,6 +312,7 @@ pub struct Extractor {
     kept_pixels: Vec<u32>,
     labels: Vec<i32>,
     scores: Vec<ClusterScore>,
+    ring: Vec<[f64; 3]>,
     cluster: Vec<Point>,
     cluster_pixels: Vec<u32>,
     radius: RadiusFilter,
@@ -359,15 +378,35 @@ impl Extractor {
             to_raw(params.min_depth_m).max(1),
             to_raw(params.max_depth_m),
         );
-        self.depths.clear();
-        for v in v0..v1 {
-            self.depths.extend(
+        stats.valid = (v0..v1)
+            .map(|v| {
                 depth.data[v * w + u0..v * w + u1]
                     .iter()
-                    .filter(|&&d| d > 0),
-            );
+                    .filter(|&&d| d > 0)
+                    .count()
+            })
+            .sum();
+        let background = if params.background_tolerance_m > 0.0 {
+            self.background_surface(depth, w, rect, params)
+        } else {
+            None
+        };
+        stats.background = background.is_some();
+        let foreground = |u: usize, v: usize, d: u16| match &background {
+            Some(b) => {
+                f64::from(d) * f64::from(depth.scale) < b.surface.at(u, v) - 1.5 * b.tolerance
+            }
+            None => true,
+        };
+        self.depths.clear();
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let d = depth.data[v * w + u];
+                if d > 0 && foreground(u, v, d) {
+                    self.depths.push(d);
+                }
+            }
         }
-        stats.valid = self.depths.len();
         if stats.valid == 0 {
             return Err(NoCloud::NoDepth {
                 pixels: stats.pixels,
@@ -375,7 +414,14 @@ impl Extractor {
         }
         self.depths.retain(|&d| (lo..=hi).contains(&d));
         if self.depths.is_empty() {
-            return Err(NoCloud::OutOfRange { valid: stats.valid });
+            let in_range = (v0..v1)
+                .flat_map(|v| &depth.data[v * w + u0..v * w + u1])
+                .any(|d| (lo..=hi).contains(d));
+            return Err(if in_range {
+                NoCloud::AllBackground { valid: stats.valid }
+            } else {
+                NoCloud::OutOfRange { valid: stats.valid }
+            });
         }
         self.depths.sort_unstable();
         let need = ((params.dense_fraction * stats.valid as f32).ceil() as usize)
@@ -402,7 +448,7 @@ impl Extractor {
             for u in u0..u1 {
                 let k = v * w + u;
                 let d = depth.data[k];
-                if d >= keep_lo && d <= keep_hi {
+                if d >= keep_lo && d <= keep_hi && foreground(u, v, d) {
                     let z = f32::from(d) * depth.scale;
                     let r = self.rays[k];
                     self.points.push([z * r[0], z * r[1], z]);
@@ -471,6 +517,47 @@ impl Extractor {
         Ok(stats)
     }
 
+    /// Step 2a: a smooth surface (depth quadratic in the pixel coordinates) fitted robustly to
+    /// the valid depth of the box's outer ring, when most of the ring lies on one: the
+    /// foliage the shoot stands in front of. `None` when the ring is not mostly one surface.
+    fn background_surface(
+        &mut self,
+        depth: DepthView<'_>,
+        w: usize,
+        rect: [u32; 4],
+        params: &ExtractParams,
+    ) -> Option<Background> {
+        let [u0, v0, u1, v1] = rect.map(|c| c as usize);
+        let band = ((u1 - u0).min(v1 - v0) as f64 * RING_SHARE).ceil().max(2.0) as usize;
+        self.ring.clear();
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let inner = u >= u0 + band && u + band < u1 && v >= v0 + band && v + band < v1;
+                let d = depth.data[v * w + u];
+                if !inner && d > 0 {
+                    self.ring
+                        .push([u as f64, v as f64, f64::from(d) * f64::from(depth.scale)]);
+                }
+            }
+        }
+        if self.ring.len() < 30 {
+            return None;
+        }
+        let mut zs: Vec<f64> = self.ring.iter().map(|p| p[2]).collect();
+        let mid = zs.len() / 2;
+        let median = *zs.select_nth_unstable_by(mid, f64::total_cmp).1;
+        let tolerance = f64::from(params.background_tolerance_m)
+            * (median / f64::from(REFERENCE_DEPTH_M)).powi(2).max(1.0);
+        let frame = SurfaceFrame::of(rect);
+        let surface = fit_surface(&self.ring, &frame, tolerance)?;
+        let inliers = self
+            .ring
+            .iter()
+            .filter(|p| (p[2] - surface.at(p[0] as usize, p[1] as usize)).abs() < tolerance)
+            .count();
+        (inliers * 2 >= self.ring.len()).then_some(Background { surface, tolerance })
+    }
+
     /// The rule of step 5: size times centrality; ties to the nearer cluster.
     fn choose_cluster(&mut self, clusters: usize, bbox: [f32; 4], width: usize) -> Option<i32> {
         if clusters == 0 {
@@ -512,6 +599,120 @@ impl Extractor {
             })
             .map(|c| c as i32)
     }
+}
+
+/// Share of the box's smaller side that makes its outer ring.
+const RING_SHARE: f64 = 0.12;
+
+/// The background found in a box.
+struct Background {
+    surface: Surface,
+    tolerance: f64,
+}
+
+/// Pixel coordinates normalised to the box (centre 0, half-size 1), for a well-conditioned fit.
+#[derive(Debug, Clone, Copy)]
+struct SurfaceFrame {
+    cu: f64,
+    cv: f64,
+    su: f64,
+    sv: f64,
+}
+
+impl SurfaceFrame {
+    fn of(rect: [u32; 4]) -> Self {
+        let [u0, v0, u1, v1] = rect.map(f64::from);
+        Self {
+            cu: (u0 + u1) / 2.0,
+            cv: (v0 + v1) / 2.0,
+            su: ((u1 - u0) / 2.0).max(1.0),
+            sv: ((v1 - v0) / 2.0).max(1.0),
+        }
+    }
+
+    fn terms(&self, u: f64, v: f64) -> [f64; 6] {
+        let (x, y) = ((u - self.cu) / self.su, (v - self.cv) / self.sv);
+        [1.0, x, y, x * x, x * y, y * y]
+    }
+}
+
+/// Depth over the pixel grid: z = c . [1, x, y, x^2, xy, y^2].
+#[derive(Debug, Clone, Copy)]
+struct Surface {
+    frame: SurfaceFrame,
+    c: [f64; 6],
+}
+
+impl Surface {
+    fn at(&self, u: usize, v: usize) -> f64 {
+        let t = self.frame.terms(u as f64, v as f64);
+        t.iter().zip(&self.c).map(|(a, b)| a * b).sum()
+    }
+}
+
+/// RANSAC over planes through three ring points (a fixed, evenly spread set of triples, so
+/// the result is deterministic), then least squares of the quadratic on the inliers, twice.
+fn fit_surface(ring: &[[f64; 3]], frame: &SurfaceFrame, tolerance: f64) -> Option<Surface> {
+    let n = ring.len();
+    let mut best: Option<(usize, [f64; 6])> = None;
+    for i in 0..64usize {
+        let idx = [
+            (i * 7919) % n,
+            (i * 104_729 + n / 3) % n,
+            (i * 1_299_709 + 2 * n / 3) % n,
+        ];
+        let p = idx.map(|k| {
+            let t = frame.terms(ring[k][0], ring[k][1]);
+            nalgebra::Vector3::new(t[1], t[2], ring[k][2])
+        });
+        let normal = (p[1] - p[0]).cross(&(p[2] - p[0]));
+        if normal.z.abs() < 1e-12 {
+            continue;
+        }
+        // z = a + b x + c y through the three points.
+        let (b, c) = (-normal.x / normal.z, -normal.y / normal.z);
+        let a = p[0].z - b * p[0].x - c * p[0].y;
+        let coeffs = [a, b, c, 0.0, 0.0, 0.0];
+        let plane = Surface {
+            frame: *frame,
+            c: coeffs,
+        };
+        let count = ring
+            .iter()
+            .filter(|q| (q[2] - plane.at(q[0] as usize, q[1] as usize)).abs() < tolerance)
+            .count();
+        if best.is_none_or(|(m, _)| count > m) {
+            best = Some((count, coeffs));
+        }
+    }
+    let mut surface = Surface {
+        frame: *frame,
+        c: best?.1,
+    };
+    for _ in 0..2 {
+        let mut ata = nalgebra::Matrix6::<f64>::zeros();
+        let mut atb = nalgebra::Vector6::<f64>::zeros();
+        let mut used = 0;
+        for q in ring {
+            if (q[2] - surface.at(q[0] as usize, q[1] as usize)).abs() < tolerance {
+                let t = nalgebra::Vector6::from_row_slice(&frame.terms(q[0], q[1]));
+                ata += t * t.transpose();
+                atb += t * q[2];
+                used += 1;
+            }
+        }
+        if used < 12 {
+            break;
+        }
+        match ata.cholesky() {
+            Some(ch) => {
+                let c = ch.solve(&atb);
+                surface.c = [c[0], c[1], c[2], c[3], c[4], c[5]];
+            }
+            None => break,
+        }
+    }
+    Some(surface)
 }
 
 /// The box grown by `margin` and clipped to the image, as whole pixels `[u0, v0, u1, v1)`
@@ -596,6 +797,65 @@ mod tests {
             ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
             Err(NoCloud::FrameMismatch { .. })
         ));
+    }
+
+    #[test]
+    fn a_shoot_joined_to_the_foliage_behind_it_is_cut_off_the_foliage() {
+        // A tilted wall (the foliage), a plate 25 mm in front of it (the bud) and a stem
+        // running from the plate back into the wall: one DBSCAN cluster without the
+        // background step, the plate and the free part of the stem with it.
+        let cam = Intrinsics::pinhole(96, 72, 600.0, 600.0, 47.5, 35.5);
+        let wall = |u: usize| 330.0 + 0.3 * u as f64;
+        let mut depth: Vec<u16> = (0..96 * 72).map(|k| wall(k % 96).round() as u16).collect();
+        for v in 20..44 {
+            for u in 36..60 {
+                depth[v * 96 + u] = (wall(u) - 25.0).round() as u16;
+            }
+        }
+        for v in 44..64 {
+            for u in 46..50 {
+                let t = (v - 44) as f64 / 20.0;
+                depth[v * 96 + u] = (wall(u) - 25.0 * (1.0 - t)).round() as u16;
+            }
+        }
+        let view = DepthView {
+            data: &depth,
+            scale: 0.001,
+        };
+        let params = ExtractParams {
+            box_margin: 0.0,
+            min_points: 10,
+            ..ExtractParams::default()
+        };
+        let mut ex = Extractor::new();
+        let mut out = Vec::new();
+        let bbox = [24.0, 8.0, 72.0, 70.0];
+        let stats = ex.extract(view, &cam, bbox, &params, &mut out).unwrap();
+        assert!(stats.background);
+        let on_wall = |k: u32| {
+            let (u, v) = (k as usize % 96, k as usize / 96);
+            !((36..60).contains(&u) && (20..44).contains(&v))
+                && !((46..50).contains(&u) && (44..64).contains(&v))
+        };
+        assert_eq!(
+            ex.cluster_pixels().iter().filter(|&&k| on_wall(k)).count(),
+            0
+        );
+        assert!(
+            stats.cluster_points >= 24 * 24,
+            "the plate is kept: {}",
+            stats.cluster_points
+        );
+        let off = ExtractParams {
+            background_tolerance_m: 0.0,
+            ..params
+        };
+        let stats = ex.extract(view, &cam, bbox, &off, &mut out).unwrap();
+        assert!(!stats.background);
+        assert!(
+            ex.cluster_pixels().iter().any(|&k| on_wall(k)),
+            "without the step the wall joins"
+        );
     }
 
     #[test]
