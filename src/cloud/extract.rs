@@ -834,8 +834,9 @@ mod tests {
         assert!(stats.background);
         let on_wall = |k: u32| {
             let (u, v) = (k as usize % 96, k as usize / 96);
-            !((36..60).contains(&u) && (20..44).contains(&v))
-                && !((46..50).contains(&u) && (44..64).contains(&v))
+            let plate = (36..60).contains(&u) && (20..44).contains(&v);
+            let stem = (46..50).contains(&u) && (44..64).contains(&v);
+            !(plate || stem)
         };
         assert_eq!(
             ex.cluster_pixels().iter().filter(|&&k| on_wall(k)).count(),
