@@ -258,8 +258,8 @@ pub fn extraction_trial(
 
 /// Pose accuracy on clouds cut from rendered tea-field frames with their true boxes (the
 /// extraction chain, then the estimator), against the cloud-level generator's clouds seen
-/// by the same camera at the same distances: the check that the renderer's clouds are as
-/// realistic as the generator's.
+/// by the same camera from the same elevations, one at each rendered bud's distance: the
+/// check that the renderer's clouds are as realistic as the generator's.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SceneCheck {
     /// Buds evaluated (visible at least `min_visible`, v0 at 0.2-0.6 m).
@@ -290,6 +290,7 @@ pub fn scene_check(
     use crate::source::synth::scene::Scene;
     let (mut ex, mut est) = (Extractor::new(), crate::pose::PoseEstimator::new());
     let (mut rendered, mut ideal, mut no_cloud) = (Vec::new(), Vec::new(), 0);
+    let mut distances = Vec::new();
     let w = scene.camera.width as usize;
     let mut cloud = Vec::new();
     for r in 0..recordings {
@@ -317,6 +318,7 @@ pub fn scene_check(
                     })
                     .collect();
                 ideal.push(Trial::of(&est.estimate(&own, &params), &truth));
+                distances.push(f64::from(d));
                 match ex.extract(view, &scene.camera, b.bbox, extract, &mut cloud) {
                     Ok(_) => rendered.push(Trial::of(&est.estimate(&cloud, &params), &truth)),
                     Err(_) => {
@@ -334,10 +336,18 @@ pub fn scene_check(
         focal_px: f64::from(cam.fx),
         size: (cam.width, cam.height),
         depth_unit_m: scene.depth_unit_m,
+        elevation_deg: crate::source::synth::scene::ELEVATION_DEG,
     };
-    let generated: Vec<Trial> = (0..rendered.len() as u64)
-        .map(|i| {
-            let c = generate_one(seed ^ 0xC10D, i, &gen_params);
+    // One generator cloud per rendered bud, at that bud's distance.
+    let generated: Vec<Trial> = distances
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| {
+            let at = CloudSynthParams {
+                distance_m: (d, d + 1e-3),
+                ..gen_params
+            };
+            let c = generate_one(seed ^ 0xC10D, i as u64, &at);
             let truth = Pose::from_vertices(&c.vertices).expect("generator gives a proper shoot");
             let params = crate::pose::PoseParams { up: c.up, ..*pose };
             Trial::of(&est.estimate(&c.points, &params), &truth)

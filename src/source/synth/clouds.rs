@@ -38,6 +38,8 @@ pub struct CloudSynthParams {
     pub size: (u32, u32),
     /// Depth unit, metres (quantisation step).
     pub depth_unit_m: f64,
+    /// Lowest and highest camera elevation above the horizon, degrees.
+    pub elevation_deg: (f64, f64),
 }
 
 impl Default for CloudSynthParams {
@@ -48,6 +50,7 @@ impl Default for CloudSynthParams {
             focal_px: 910.0,
             size: (1280, 720),
             depth_unit_m: 0.001,
+            elevation_deg: (0.0, 60.0),
         }
     }
 }
@@ -78,7 +81,7 @@ pub fn generate(rng: &mut impl Rng, params: &CloudSynthParams) -> SynthCloud {
     let shoot = Shoot::random(rng);
     let dist = rng.random_range(params.distance_m.0..params.distance_m.1);
 
-    let view = View::random(rng, dist);
+    let view = View::random(rng, dist, params.elevation_deg);
     let to_cam = |local_mm: &Vector3<f64>| view.to_cam(local_mm);
 
     let (fx, w, h) = (params.focal_px, params.size.0 as i64, params.size.1 as i64);
@@ -163,8 +166,8 @@ pub(super) struct View {
 
 impl View {
     /// A random shoot orientation (spun about its axis, tilted up to 25 degrees) and a camera
-    /// `dist` metres away, 0-60 degrees above the horizon, aimed within 4 % of `dist` of it.
-    pub(super) fn random(rng: &mut impl Rng, dist: f64) -> Self {
+    /// `dist` metres away, `elevation_deg` above the horizon, aimed within 4 % of `dist` of it.
+    pub(super) fn random(rng: &mut impl Rng, dist: f64, elevation_deg: (f64, f64)) -> Self {
         // Shoot frame -> world (z up): spin about the growth axis, then tilt it.
         let spin = Rotation3::from_axis_angle(
             &Vector3::z_axis(),
@@ -180,7 +183,9 @@ impl View {
             Rotation3::from_axis_angle(&tilt_axis, rng.random_range(0.0..25f64).to_radians());
         let to_world = tilt * spin;
         // World -> camera: looking north, pitched down by the elevation.
-        let elev: f64 = rng.random_range(0.0..60f64).to_radians();
+        let elev: f64 = rng
+            .random_range(elevation_deg.0..elevation_deg.1)
+            .to_radians();
         let fwd = Vector3::new(0.0, elev.cos(), -elev.sin());
         let right = Vector3::x();
         let down = fwd.cross(&right);

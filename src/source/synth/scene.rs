@@ -32,6 +32,8 @@ use crate::cloud::camera::Intrinsics;
 
 /// Half width of the row, metres.
 const ROW_HALF_WIDTH: f64 = 0.4;
+/// Range of the camera's look-down angle, degrees.
+pub const ELEVATION_DEG: (f64, f64) = (35.0, 55.0);
 /// The ground beside the row, metres below the canopy.
 const GROUND_Z: f64 = -0.6;
 
@@ -159,7 +161,9 @@ impl Scene {
     pub fn new(seed: u64, frames: usize, params: &SceneParams) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0xA076_1D64_78BD_642F) ^ 0x5EED);
         let canopy_phase = [0, 1, 2, 3].map(|_| rng.random_range(0.0..std::f64::consts::TAU));
-        let elevation = rng.random_range(35.0f64..55.0).to_radians();
+        let elevation = rng
+            .random_range(ELEVATION_DEG.0..ELEVATION_DEG.1)
+            .to_radians();
         let az: f64 = rng.random_range(-60.0f64..60.0).to_radians();
         let sun_el: f64 = rng.random_range(30.0f64..80.0).to_radians();
         let sun = Vector3::new(
