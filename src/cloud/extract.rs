@@ -543,6 +543,16 @@ impl Extractor {
         if self.ring.len() < 30 {
             return None;
         }
+        // A smooth surface needs few points: an even subsample keeps the fit cheap on big
+        // boxes.
+        if self.ring.len() > MAX_RING_POINTS {
+            let stride = self.ring.len().div_ceil(MAX_RING_POINTS);
+            let mut k = 0;
+            self.ring.retain(|_| {
+                k += 1;
+                (k - 1) % stride == 0
+            });
+        }
         let mut zs: Vec<f64> = self.ring.iter().map(|p| p[2]).collect();
         let mid = zs.len() / 2;
         let median = *zs.select_nth_unstable_by(mid, f64::total_cmp).1;
@@ -603,6 +613,8 @@ impl Extractor {
 
 /// Share of the box's smaller side that makes its outer ring.
 const RING_SHARE: f64 = 0.12;
+/// Most ring points the background fit uses.
+const MAX_RING_POINTS: usize = 800;
 
 /// The background found in a box.
 struct Background {
