@@ -17,7 +17,7 @@ use teabud::cloud::radius::RadiusFilter;
 use teabud::cloud::{Point, VoxelFilter};
 use teabud::eval::percentile;
 use teabud::source::camera_file::CameraFile;
-use teabud::source::image::{colorize_depth, read_depth_png, write_rgb_png};
+use teabud::source::image::{depth_preview, read_depth_png, write_rgb_png};
 
 #[derive(Subcommand)]
 pub enum CloudCmd {
@@ -127,14 +127,7 @@ impl ExtractCmd {
         };
         let total_us = median(StepTimes::total_us);
         if let Some(path) = &self.annotate {
-            let near = aligned
-                .iter()
-                .copied()
-                .filter(|&d| d > 0)
-                .min()
-                .unwrap_or(0);
-            let far = near.saturating_add((0.3 / cam.depth_scale) as u16);
-            let mut rgb = colorize_depth(&aligned, near, far);
+            let mut rgb = depth_preview(&aligned);
             for &k in ex.cluster_pixels() {
                 let c = &mut rgb[k as usize];
                 *c = [255, c[1] / 5, 255];

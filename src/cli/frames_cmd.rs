@@ -9,7 +9,7 @@ use clap::{Args, Subcommand};
 use teabud::cloud::align::Aligner;
 use teabud::source::camera_file::CameraFile;
 use teabud::source::dir::DirWriter;
-use teabud::source::image::{colorize_depth, write_rgb_png};
+use teabud::source::image::{depth_preview, write_rgb_png};
 use teabud::source::{RgbdFrame, open};
 
 #[derive(Subcommand)]
@@ -169,15 +169,7 @@ impl ExportCmd {
                 frame.aligned = true;
             }
             writer.write(&frame)?;
-            let mut valid: Vec<u16> = frame.depth.iter().copied().filter(|&d| d > 0).collect();
-            valid.sort_unstable();
-            let at = |q: f64| {
-                valid
-                    .get(((valid.len() as f64 - 1.0) * q) as usize)
-                    .copied()
-                    .unwrap_or(0)
-            };
-            let preview = colorize_depth(&frame.depth, at(0.02), at(0.98));
+            let preview = depth_preview(&frame.depth);
             let path = self.out.join(format!("{:06}.preview.png", frame.seq));
             write_rgb_png(
                 &path,

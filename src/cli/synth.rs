@@ -10,7 +10,7 @@ use teabud::source::RgbdFrame;
 use teabud::source::camera_file::CameraFile;
 use teabud::source::dir::DirWriter;
 use teabud::source::frame::ColorImage;
-use teabud::source::image::{colorize_depth, write_rgb_bytes_png, write_rgb_png};
+use teabud::source::image::{depth_preview, write_rgb_bytes_png, write_rgb_png};
 
 use super::draw::Canvas;
 use teabud::source::image::{DepthImage, write_depth_png};
@@ -153,18 +153,10 @@ impl SceneCmd {
                         colour.axes(&pose, &cam, 0.012);
                     }
                 }
-                let mut valid: Vec<u16> = f.depth.iter().copied().filter(|&d| d > 0).collect();
-                valid.sort_unstable();
-                let at = |q: f64| {
-                    valid
-                        .get(((valid.len() as f64 - 1.0) * q) as usize)
-                        .copied()
-                        .unwrap_or(0)
-                };
                 let depth = Canvas {
                     width: cam.width as usize,
                     height: cam.height as usize,
-                    rgb: colorize_depth(&f.depth, at(0.02), at(0.98)),
+                    rgb: depth_preview(&f.depth),
                 };
                 let row = colour.beside(&depth);
                 sheet = Some(match sheet {

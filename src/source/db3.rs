@@ -221,19 +221,6 @@ enum Pixels {
     Color(ColorImage),
 }
 
-fn decode_png(bytes: &[u8]) -> Result<(png::OutputInfo, Vec<u8>), String> {
-    let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
-        .read_info()
-        .map_err(|e| format!("PNG: {e}"))?;
-    let size = reader.output_buffer_size().ok_or("PNG too large")?;
-    let mut buf = vec![0; size];
-    let info = reader
-        .next_frame(&mut buf)
-        .map_err(|e| format!("PNG: {e}"))?;
-    buf.truncate(info.buffer_size());
-    Ok((info, buf))
-}
-
 fn decode_image(data: &[u8], depth: bool, compressed: bool) -> Result<Pixels, String> {
     let mut m = Cdr::new(data)?;
     m.header()?;
@@ -250,35 +237,19 @@ fn decode_image(data: &[u8], depth: bool, compressed: bool) -> Result<Pixels, St
             .windows(8)
             .position(|w| w == b"\x89PNG\r\n\x1a\n")
             .ok_or("no PNG in the message")?;
-        let (info, buf) = decode_png(&body[png_at..])?;
+        let png = crate::source::image::decode_png(std::io::Cursor::new(&body[png_at..]))
+            .map_err(|e| format!("PNG: {e}"))?;
+        let (color, bits) = (png.color, png.bits);
         return if depth {
-            if info.color_type != png::ColorType::Grayscale
-                || info.bit_depth != png::BitDepth::Sixteen
-            {
-                return Err(format!(
-                    "depth PNG is {:?} {:?}, not 16-bit grey",
-                    info.color_type, info.bit_depth
-                ));
-            }
-            let d = buf
-                .chunks_exact(2)
-                .map(|b| u16::from_be_bytes([b[0], b[1]]))
-                .collect();
-            Ok(Pixels::Depth(info.width, info.height, d))
+            let d = png
+                .into_depth()
+                .ok_or_else(|| format!("depth PNG is {color:?} {bits:?}, not 16-bit grey"))?;
+            Ok(Pixels::Depth(d.width, d.height, d.data))
         } else {
-            let rgb = match (info.color_type, info.bit_depth) {
-                (png::ColorType::Rgb, png::BitDepth::Eight) => buf,
-                (png::ColorType::Rgba, png::BitDepth::Eight) => buf
-                    .chunks_exact(4)
-                    .flat_map(|p| [p[0], p[1], p[2]])
-                    .collect(),
-                (c, b) => return Err(format!("colour PNG is {c:?} {b:?}, not 8-bit RGB")),
-            };
-            Ok(Pixels::Color(ColorImage {
-                width: info.width,
-                height: info.height,
-                rgb,
-            }))
+            let (width, height, rgb) = png
+                .into_rgb()
+                .ok_or_else(|| format!("colour PNG is {color:?} {bits:?}, not 8-bit RGB"))?;
+            Ok(Pixels::Color(ColorImage { width, height, rgb }))
         };
     }
     let (height, width) = (m.u32()?, m.u32()?);

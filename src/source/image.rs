@@ -54,85 +54,121 @@ pub struct DepthImage {
     pub data: Vec<u16>,
 }
 
-/// Reads a 16-bit greyscale PNG.
-pub fn read_depth_png(path: impl AsRef<Path>) -> Result<DepthImage, ImageError> {
-    let path = path.as_ref();
+/// A decoded PNG: its size, colour type, bit depth and packed samples (16-bit samples
+/// big-endian, as PNG stores them).
+pub struct DecodedPng {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Colour type.
+    pub color: png::ColorType,
+    /// Bit depth.
+    pub bits: png::BitDepth,
+    /// The samples.
+    pub bytes: Vec<u8>,
+}
+
+/// Decodes a PNG from any reader (a file, or the bytes of a recorded message).
+pub fn decode_png(input: impl std::io::Read + std::io::Seek) -> Result<DecodedPng, String> {
+    let mut reader = png::Decoder::new(std::io::BufReader::new(input))
+        .read_info()
+        .map_err(|e| e.to_string())?;
+    let (color, bits) = reader.output_color_type();
+    let size = reader.output_buffer_size().ok_or("image too large")?;
+    let mut bytes = vec![0; size];
+    let info = reader.next_frame(&mut bytes).map_err(|e| e.to_string())?;
+    bytes.truncate(info.buffer_size());
+    Ok(DecodedPng {
+        width: info.width,
+        height: info.height,
+        color,
+        bits,
+        bytes,
+    })
+}
+
+impl DecodedPng {
+    /// 16-bit greyscale as depth units, if it is that.
+    pub fn into_depth(self) -> Option<DepthImage> {
+        (self.color == png::ColorType::Grayscale && self.bits == png::BitDepth::Sixteen).then(
+            || DepthImage {
+                width: self.width,
+                height: self.height,
+                data: self
+                    .bytes
+                    .chunks_exact(2)
+                    .map(|b| u16::from_be_bytes([b[0], b[1]]))
+                    .collect(),
+            },
+        )
+    }
+
+    /// 8-bit RGB (alpha dropped), if it is RGB or RGBA.
+    pub fn into_rgb(self) -> Option<(u32, u32, Vec<u8>)> {
+        match (self.color, self.bits) {
+            (png::ColorType::Rgb, png::BitDepth::Eight) => {
+                Some((self.width, self.height, self.bytes))
+            }
+            (png::ColorType::Rgba, png::BitDepth::Eight) => Some((
+                self.width,
+                self.height,
+                self.bytes
+                    .chunks_exact(4)
+                    .flat_map(|p| [p[0], p[1], p[2]])
+                    .collect(),
+            )),
+            _ => None,
+        }
+    }
+}
+
+fn read_png(path: &Path) -> Result<DecodedPng, ImageError> {
     let file = std::fs::File::open(path).map_err(|source| ImageError::Io {
         path: path.into(),
         source,
     })?;
-    let decode = |e: png::DecodingError| ImageError::Decode {
+    decode_png(file).map_err(|message| ImageError::Decode {
         path: path.into(),
-        message: e.to_string(),
-    };
-    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
-        .read_info()
-        .map_err(decode)?;
-    let (color, bits) = reader.output_color_type();
-    if color != png::ColorType::Grayscale || bits != png::BitDepth::Sixteen {
-        return Err(ImageError::NotDepth {
-            path: path.into(),
-            color,
-            bits,
-        });
-    }
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| ImageError::Decode {
-            path: path.into(),
-            message: "image too large".into(),
-        })?;
-    let mut buf = vec![0; size];
-    let info = reader.next_frame(&mut buf).map_err(decode)?;
-    let data = buf[..info.buffer_size()]
-        .chunks_exact(2)
-        .map(|b| u16::from_be_bytes([b[0], b[1]]))
-        .collect();
-    Ok(DepthImage {
-        width: info.width,
-        height: info.height,
-        data,
+        message,
+    })
+}
+
+/// Reads a 16-bit greyscale PNG.
+pub fn read_depth_png(path: impl AsRef<Path>) -> Result<DepthImage, ImageError> {
+    let path = path.as_ref();
+    let png = read_png(path)?;
+    let (color, bits) = (png.color, png.bits);
+    png.into_depth().ok_or_else(|| ImageError::NotDepth {
+        path: path.into(),
+        color,
+        bits,
     })
 }
 
 /// Reads an 8-bit RGB (or RGBA, alpha dropped) PNG.
 pub fn read_rgb_png(path: impl AsRef<Path>) -> Result<(u32, u32, Vec<u8>), ImageError> {
     let path = path.as_ref();
-    let file = std::fs::File::open(path).map_err(|source| ImageError::Io {
+    let png = read_png(path)?;
+    let (color, bits) = (png.color, png.bits);
+    png.into_rgb().ok_or_else(|| ImageError::Decode {
         path: path.into(),
-        source,
-    })?;
-    let decode = |e: png::DecodingError| ImageError::Decode {
-        path: path.into(),
-        message: e.to_string(),
+        message: format!("a colour image must be 8-bit RGB, this one is {color:?} {bits:?}"),
+    })
+}
+
+/// The picture of a depth frame: [`colorize_depth`] over the 2nd to 98th percentile of its
+/// valid depth, so near and far outliers do not wash it out.
+pub fn depth_preview(depth: &[u16]) -> Vec<[u8; 3]> {
+    let mut valid: Vec<u16> = depth.iter().copied().filter(|&d| d > 0).collect();
+    valid.sort_unstable();
+    let at = |q: f64| {
+        valid
+            .get(((valid.len() as f64 - 1.0) * q) as usize)
+            .copied()
+            .unwrap_or(0)
     };
-    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
-        .read_info()
-        .map_err(decode)?;
-    let (color, bits) = reader.output_color_type();
-    if !matches!(color, png::ColorType::Rgb | png::ColorType::Rgba) || bits != png::BitDepth::Eight
-    {
-        return Err(ImageError::Decode {
-            path: path.into(),
-            message: format!("a colour image must be 8-bit RGB, this one is {color:?} {bits:?}"),
-        });
-    }
-    let size = reader
-        .output_buffer_size()
-        .ok_or_else(|| ImageError::Decode {
-            path: path.into(),
-            message: "image too large".into(),
-        })?;
-    let mut buf = vec![0; size];
-    let info = reader.next_frame(&mut buf).map_err(decode)?;
-    buf.truncate(info.buffer_size());
-    if color == png::ColorType::Rgba {
-        buf = buf
-            .chunks_exact(4)
-            .flat_map(|p| [p[0], p[1], p[2]])
-            .collect();
-    }
-    Ok((info.width, info.height, buf))
+    colorize_depth(depth, at(0.02), at(0.98))
 }
 
 fn write_png(
