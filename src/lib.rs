@@ -12,6 +12,7 @@
 
 pub mod cloud;
 pub mod config;
+pub mod detect;
 pub mod eval;
 pub mod pose;
 pub mod source;
