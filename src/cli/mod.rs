@@ -2,6 +2,7 @@
 //! context naming the file and what failed.
 
 mod cloud_cmd;
+mod detect_cmd;
 mod draw;
 mod eval_extract;
 mod eval_pose;
@@ -33,6 +34,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Detect buds in one image with a YOLO ONNX model (tract).
+    Detect(detect_cmd::DetectCmd),
     /// Estimate the pose of the bud in one cloud (denoising, voxel filter, OPVSM or PCA).
     Pose(pose_cmd::PoseCmd),
     /// Report the paper's loss, term by term, of a given vertex set on a cloud as given.
@@ -178,6 +181,7 @@ pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {
         Command::Pose(c) => c.run(),
+        Command::Detect(c) => c.run(),
         Command::Loss(c) => c.run(),
         Command::EvalPose(c) => c.run(),
         Command::Synth(c) => c.run(),
