@@ -128,13 +128,7 @@ fn a_bag_exported_to_a_directory_reads_back_unchanged() {
     let frames = all_frames(open(bag()).unwrap().as_mut());
     let info = open(bag()).unwrap().info().clone();
     let dir = tempfile::tempdir().unwrap();
-    let camera = CameraFile {
-        depth_scale: info.depth_scale,
-        depth: info.depth,
-        color: info.color.unwrap(),
-        depth_to_color: info.depth_to_color,
-        aligned: info.aligned,
-    };
+    let camera = CameraFile::of(&info);
     let mut w = DirWriter::create(dir.path(), &camera).unwrap();
     for f in &frames {
         w.write(f).unwrap();
@@ -411,13 +405,7 @@ fn a_db3_exported_to_a_directory_reads_back_unchanged() {
     let frames = all_frames(open(&path).unwrap().as_mut());
     let info = open(&path).unwrap().info().clone();
     let dir = tempfile::tempdir().unwrap();
-    let camera = CameraFile {
-        depth_scale: info.depth_scale,
-        depth: info.depth,
-        color: info.color.unwrap(),
-        depth_to_color: info.depth_to_color,
-        aligned: false,
-    };
+    let camera = CameraFile::of(&info);
     let mut w = DirWriter::create(dir.path(), &camera).unwrap();
     frames.iter().for_each(|f| w.write(f).unwrap());
     w.finish().unwrap();
@@ -429,13 +417,7 @@ fn a_damaged_directory_recording_names_the_file_and_line() {
     let frames = all_frames(open(bag()).unwrap().as_mut());
     let info = open(bag()).unwrap().info().clone();
     let dir = tempfile::tempdir().unwrap();
-    let camera = CameraFile {
-        depth_scale: info.depth_scale,
-        depth: info.depth,
-        color: info.color.unwrap(),
-        depth_to_color: info.depth_to_color,
-        aligned: false,
-    };
+    let camera = CameraFile::of(&info);
     let mut w = DirWriter::create(dir.path(), &camera).unwrap();
     frames.iter().for_each(|f| w.write(f).unwrap());
     w.finish().unwrap();

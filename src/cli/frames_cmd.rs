@@ -126,19 +126,14 @@ impl ExportCmd {
     fn run(self) -> anyhow::Result<ExitCode> {
         let mut src = open(&self.path)?;
         let info = src.info().clone();
-        let color = info.color.unwrap_or(info.depth);
         let aligning = self.align && !info.aligned;
-        let camera = CameraFile {
-            depth_scale: info.depth_scale,
-            depth: if aligning { color } else { info.depth },
-            color,
-            depth_to_color: if aligning {
-                Default::default()
-            } else {
-                info.depth_to_color
-            },
-            aligned: info.aligned || aligning,
-        };
+        let mut camera = CameraFile::of(&info);
+        if aligning {
+            // Aligned depth takes the colour stream's geometry.
+            camera.depth = camera.color;
+            camera.depth_to_color = Default::default();
+            camera.aligned = true;
+        }
         let mut writer = DirWriter::create(&self.out, &camera)?;
         let mut aligner = Aligner::new();
         let mut n = 0;

@@ -56,6 +56,17 @@ pub enum CameraFileError {
 }
 
 impl CameraFile {
+    /// The camera of a recording's streams (colour falls back to depth when there is none).
+    pub fn of(info: &crate::source::StreamInfo) -> Self {
+        Self {
+            depth_scale: info.depth_scale,
+            depth: info.depth,
+            color: info.color.unwrap_or(info.depth),
+            depth_to_color: info.depth_to_color,
+            aligned: info.aligned,
+        }
+    }
+
     /// Reads and checks a camera file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, CameraFileError> {
         let path = path.as_ref();
