@@ -15,6 +15,7 @@ knob). Workarounds the packages need today (December 2026):
   * ``torch.onnx.export`` needs ``dynamo=False`` for YOLO models (the new exporter fails on the
     anchor grid code);
   * the custom modules must be registered before the trainer builds the model (teabud_modules);
+  * numpy >= 2.4 has no ``np.trapz`` (the trainer's mAP uses it): aliased to ``np.trapezoid``;
   * the trainer downloads Arial.ttf for its plots (no internet here): matplotlib's DejaVuSans is
     put in its place first (``offline_font``).
 """
@@ -79,8 +80,12 @@ def offline_font():
 
 
 def fit(a):
+    import numpy as np
+
     import teabud_modules
 
+    if not hasattr(np, "trapz"):
+        np.trapz = np.trapezoid
     offline_font()
 
     teabud_modules.register()

@@ -12,13 +12,304 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::cloud::extract::ExtractParams;
+use crate::detect::DecodeParams;
+use crate::pose::init::Init;
+use crate::pose::refine::Refine;
+use crate::pose::{Denoise, Method, PoseParams};
+
+/// The default configuration file, every field with its default and what it does
+/// (`teabud config --print-default`; a test checks it parses to [`Config::default`]).
+pub const DEFAULT_TOML: &str = include_str!("../deploy/teabud.toml");
 
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
+    /// The detector.
+    pub detect: DetectConfig,
     /// Cloud extraction (box -> bud cloud).
     pub extract: ExtractParams,
+    /// Pose estimation of each bud's cloud.
+    pub pose: PoseConfig,
+    /// Time budgets per stage.
+    pub budget: BudgetConfig,
+    /// Threads, queues and the drop policy.
+    pub pipeline: PipelineConfig,
+    /// Where poses go and in which frame.
+    pub output: OutputConfig,
+    /// What `teabud run` reads.
+    pub source: SourceConfig,
+}
+
+/// `[source]`: the frames of `teabud run`. The live camera source arrives with the camera
+/// issue; until then the service plays a recording in real time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SourceConfig {
+    /// Recording played (directory format, .bag or .db3).
+    pub recording: PathBuf,
+    /// Times it is played (0: forever).
+    pub repeat: u64,
+}
+
+impl Default for SourceConfig {
+    fn default() -> Self {
+        Self {
+            recording: PathBuf::from("samples/field"),
+            repeat: 1,
+        }
+    }
+}
+
+/// `[detect]`: the model and its decoding.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectConfig {
+    /// ONNX model (YOLOv5 or YOLOv8/11 layout); relative paths are relative to the working
+    /// directory.
+    pub model: PathBuf,
+    /// Confidence threshold.
+    pub confidence: f32,
+    /// IoU threshold of the per-class NMS.
+    pub iou: f32,
+    /// Most detections per frame (at most 300).
+    pub max_detections: usize,
+    /// Class names when the model carries none (ultralytics exports carry them).
+    pub class_names: Vec<String>,
+}
+
+impl Default for DetectConfig {
+    fn default() -> Self {
+        let d = DecodeParams::default();
+        Self {
+            model: PathBuf::from("models/yolov5n-cbg-sim.onnx"),
+            confidence: d.confidence,
+            iou: d.iou,
+            max_detections: d.max_detections,
+            class_names: Vec::new(),
+        }
+    }
+}
+
+impl DetectConfig {
+    /// The decoder's settings.
+    pub fn decode(&self) -> DecodeParams {
+        DecodeParams {
+            confidence: self.confidence,
+            iou: self.iou,
+            max_detections: self.max_detections,
+        }
+    }
+}
+
+/// `[pose]`: the estimator (see `docs/pose.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PoseConfig {
+    /// `opvsm` or `pca`.
+    pub method: Method,
+    /// Graph size n (3: BL1, 4: BL2).
+    pub n: usize,
+    /// Neighbours tried per query vertex.
+    pub k: usize,
+    /// Iteration limit T per bud.
+    pub max_iterations: usize,
+    /// Most points handed to the search.
+    pub max_points: usize,
+    /// Start of the search.
+    pub init: Init,
+    /// Refinement after the search (`off`: the paper's frame).
+    pub refine: Refine,
+    /// Picking point below the origin along the stem, mm.
+    pub picking_mm: f64,
+    /// World-up in the camera frame (the stem prior); overridden by `output.camera_to_base`
+    /// when that is set (the base's +Z seen from the camera).
+    pub up: [f64; 3],
+    /// Ray-median denoising radius for noisy clouds, mm (0: off).
+    pub denoise_mm: f32,
+    /// Denoise only clouds noisier than this, mm.
+    pub denoise_threshold_mm: f32,
+    /// Stem axis depth behind its visible surface, mm.
+    pub stem_axis_depth_mm: f64,
+}
+
+impl Default for PoseConfig {
+    fn default() -> Self {
+        // The estimator's defaults, in the file's units (written out so that the file's
+        // decimal values parse to exactly these).
+        let p = PoseParams::default();
+        Self {
+            method: p.method,
+            n: p.n,
+            k: p.k,
+            max_iterations: p.max_iterations,
+            max_points: p.max_points,
+            init: p.init,
+            refine: p.refine,
+            picking_mm: 5.0,
+            up: p.up,
+            denoise_mm: 1.5,
+            denoise_threshold_mm: 1.5,
+            stem_axis_depth_mm: 1.1,
+        }
+    }
+}
+
+impl PoseConfig {
+    /// The estimator's parameters, with `budget` as its time budget.
+    pub fn params(&self, budget: std::time::Duration) -> PoseParams {
+        let d = Denoise::default();
+        PoseParams {
+            method: self.method,
+            denoise: (self.denoise_mm > 0.0).then(|| Denoise {
+                radius: self.denoise_mm / 1e3,
+                threshold: self.denoise_threshold_mm / 1e3,
+                ..d
+            }),
+            n: self.n,
+            k: self.k,
+            max_iterations: self.max_iterations,
+            budget,
+            max_points: self.max_points,
+            init: self.init,
+            refine: self.refine,
+            picking_distance: self.picking_mm / 1e3,
+            up: self.up,
+            stem_axis_depth: self.stem_axis_depth_mm / 1e3,
+            ..PoseParams::default()
+        }
+    }
+}
+
+/// `[budget]`: per-stage time budgets, milliseconds. A stage over its budget is counted as a
+/// deadline miss; the pose search stops at its budget (or at what is left of the frame's).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BudgetConfig {
+    /// Detection of one frame.
+    pub detect_ms: f64,
+    /// Cloud extraction of one bud.
+    pub extract_ms: f64,
+    /// Pose of one bud (the search stops here and returns its best, marked truncated).
+    pub pose_ms: f64,
+    /// Capture to poses out, per frame.
+    pub total_ms: f64,
+}
+
+impl Default for BudgetConfig {
+    fn default() -> Self {
+        Self {
+            detect_ms: 60.0,
+            extract_ms: 10.0,
+            pose_ms: 20.0,
+            total_ms: 200.0,
+        }
+    }
+}
+
+/// What to do when a stage is busy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Policy {
+    /// The freshest frame wins: a frame waiting for a busy stage is dropped (and counted)
+    /// when a newer one arrives. For the robot.
+    Live,
+    /// Every frame is processed; a busy stage holds the source back. For evaluation.
+    Lossless,
+}
+
+/// `[pipeline]`: threads and queues.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineConfig {
+    /// Policy of the live service (`teabud run`); `teabud replay` is lossless unless
+    /// `--realtime`.
+    pub policy: Policy,
+    /// Extraction + pose worker threads.
+    pub workers: usize,
+    /// Frames that may wait for the detector.
+    pub queue: usize,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            policy: Policy::Live,
+            workers: 2,
+            queue: 2,
+        }
+    }
+}
+
+/// A rigid transform, `p' = R p + t`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Transform {
+    /// Rotation matrix, rows.
+    pub rotation: [[f64; 3]; 3],
+    /// Translation, metres.
+    pub translation: [f64; 3],
+}
+
+impl Transform {
+    /// The identity.
+    pub const IDENTITY: Transform = Transform {
+        rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        translation: [0.0; 3],
+    };
+
+    /// The rotation as a matrix.
+    pub fn matrix(&self) -> nalgebra::Matrix3<f64> {
+        let r = self.rotation;
+        nalgebra::Matrix3::new(
+            r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
+        )
+    }
+
+    /// Applies the transform to a point.
+    pub fn apply(&self, p: &nalgebra::Vector3<f64>) -> nalgebra::Vector3<f64> {
+        self.matrix() * p + nalgebra::Vector3::from(self.translation)
+    }
+
+    /// Checks that the rotation is proper (orthonormal, det +1, to 1e-4) and all is finite.
+    pub fn validate(&self, name: &str) -> Result<(), String> {
+        let m = self.matrix();
+        let finite = m
+            .iter()
+            .chain(self.translation.iter())
+            .all(|v| v.is_finite());
+        let ortho = (m * m.transpose() - nalgebra::Matrix3::identity())
+            .abs()
+            .max();
+        if !finite || ortho > 1e-4 || (m.determinant() - 1.0).abs() > 1e-4 {
+            return Err(format!(
+                "{name}.rotation is not a proper rotation (|R R^T - I| = {ortho:.2e}, det = {:.4})",
+                m.determinant()
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `[output]`: where `teabud run` sends poses, and their frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputConfig {
+    /// Sinks of `teabud run`: `jsonl:-` (stdout), `jsonl:PATH`, `udp:HOST:PORT`.
+    pub sinks: Vec<String>,
+    /// Camera-to-robot-base transform (hand-eye calibration): when set, origins, rotations
+    /// and picking points are reported in the base frame, and world-up for the stem prior is
+    /// the base's +Z seen from the camera.
+    pub camera_to_base: Option<Transform>,
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        Self {
+            sinks: vec!["jsonl:-".into()],
+            camera_to_base: None,
+        }
+    }
 }
 
 /// A config file that cannot be used, naming the file and what is wrong.
@@ -84,9 +375,76 @@ impl Config {
         Ok(config)
     }
 
-    /// Checks every section.
+    /// Checks every section; the message names each bad field.
     pub fn validate(&self) -> Result<(), String> {
-        self.extract.validate().map_err(|e| e.to_string())
+        let mut bad = Vec::new();
+        if let Err(e) = self.extract.validate() {
+            bad.push(e.to_string());
+        }
+        let d = &self.detect;
+        if !(0.0..=1.0).contains(&d.confidence) {
+            bad.push(format!(
+                "detect.confidence = {} (must be 0..=1)",
+                d.confidence
+            ));
+        }
+        if !(0.0..=1.0).contains(&d.iou) {
+            bad.push(format!("detect.iou = {} (must be 0..=1)", d.iou));
+        }
+        if !(1..=crate::detect::decode::MAX_DETECTIONS).contains(&d.max_detections) {
+            bad.push(format!(
+                "detect.max_detections = {} (must be 1..={})",
+                d.max_detections,
+                crate::detect::decode::MAX_DETECTIONS
+            ));
+        }
+        if let Err(e) = self.pose.params(std::time::Duration::ZERO).validate() {
+            bad.push(format!("pose: {e}"));
+        }
+        let b = &self.budget;
+        for (name, v) in [
+            ("detect_ms", b.detect_ms),
+            ("extract_ms", b.extract_ms),
+            ("pose_ms", b.pose_ms),
+            ("total_ms", b.total_ms),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                bad.push(format!("budget.{name} = {v} (must be a positive number)"));
+            }
+        }
+        let p = &self.pipeline;
+        if !(1..=64).contains(&p.workers) {
+            bad.push(format!("pipeline.workers = {} (must be 1..=64)", p.workers));
+        }
+        if !(1..=64).contains(&p.queue) {
+            bad.push(format!("pipeline.queue = {} (must be 1..=64)", p.queue));
+        }
+        for (i, spec) in self.output.sinks.iter().enumerate() {
+            if let Err(e) = spec.parse::<crate::sink::OutputSpec>() {
+                bad.push(format!("output.sinks[{i}]: {e}"));
+            }
+        }
+        if let Some(t) = &self.output.camera_to_base
+            && let Err(e) = t.validate("output.camera_to_base")
+        {
+            bad.push(e);
+        }
+        if bad.is_empty() {
+            Ok(())
+        } else {
+            Err(bad.join("; "))
+        }
+    }
+
+    /// World-up in the camera frame for the stem prior: the base's +Z when the hand-eye
+    /// transform is set, else `pose.up`.
+    pub fn up(&self) -> [f64; 3] {
+        match &self.output.camera_to_base {
+            // The base's Z axis in camera coordinates is the third row of R (R maps camera
+            // to base, so R^T e_z).
+            Some(t) => t.rotation[2],
+            None => self.pose.up,
+        }
     }
 }
 
@@ -102,6 +460,45 @@ mod tests {
         assert_eq!(c.extract.behind_m, 0.08);
         assert_eq!(c.extract.voxel_cell, [0.002; 3]);
         assert_eq!(c.extract.radius_m, ExtractParams::default().radius_m);
+    }
+
+    #[test]
+    fn shipped_default_file_is_the_default() {
+        assert_eq!(Config::parse(DEFAULT_TOML).unwrap(), Config::default());
+        // Every section and field of the default appears in the shipped file, commented.
+        let full = toml::to_string(&Config::default()).unwrap();
+        for line in full.lines().filter(|l| l.contains(" = ")) {
+            let key = line.split(" = ").next().unwrap();
+            assert!(
+                DEFAULT_TOML
+                    .lines()
+                    .any(|l| l.trim_start_matches("# ").starts_with(&format!("{key} ="))),
+                "deploy/teabud.toml lacks `{key}`"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let e = Config::parse("[pipeline]\nworkers = 0\n[budget]\npose_ms = -1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("pipeline.workers") && e.contains("budget.pose_ms"),
+            "{e}"
+        );
+        let e = Config::parse(
+            "[output.camera_to_base]\nrotation = [[1,0,0],[0,1,0],[0,0,-1]]\ntranslation = [0,0,0]\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("output.camera_to_base.rotation"), "{e}");
+        let e = Config::parse("[pose]\nk = 0\n").unwrap_err().to_string();
+        assert!(e.contains("pose") && e.contains("k = 0"), "{e}");
+        let e = Config::parse("[pipeline]\npolicy = \"fast\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("policy"), "{e}");
     }
 
     #[test]

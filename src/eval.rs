@@ -361,3 +361,201 @@ pub fn scene_check(
         generated: summarise("cloud generator", &generated),
     }
 }
+
+/// `gt.json` of a synthetic tea-field recording (`teabud synth scene`, `docs/scene.md`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct SceneTruth {
+    /// Class names.
+    pub classes: Vec<String>,
+    /// One entry per frame.
+    pub frames: Vec<SceneTruthFrame>,
+}
+
+/// The truth of one frame.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct SceneTruthFrame {
+    /// The frame's `seq`.
+    pub seq: u64,
+    /// World-up in the camera frame.
+    pub up: [f64; 3],
+    /// The buds in view.
+    pub buds: Vec<SceneTruthBud>,
+}
+
+/// The truth of one bud in one frame.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct SceneTruthBud {
+    /// Class index.
+    pub class: u32,
+    /// Box of its visible pixels.
+    #[serde(rename = "box")]
+    pub bbox: [f32; 4],
+    /// Share of its pixels not hidden.
+    pub visible: f64,
+    /// v0..v3, metres, camera frame.
+    pub vertices: [Point; 4],
+}
+
+impl SceneTruth {
+    /// Reads `gt.json`, naming the file in errors.
+    pub fn load(path: &std::path::Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+}
+
+/// Detection accuracy and pose accuracy of a replay against a recording's truth.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReplayScore {
+    /// Frames scored.
+    pub frames: usize,
+    /// True buds (visible at least the threshold).
+    pub truth_buds: usize,
+    /// Detections.
+    pub detections: usize,
+    /// Detections matched to a true bud at IoU >= 0.5 (greedy, highest score first).
+    pub matched: usize,
+    /// matched / detections.
+    pub precision: f64,
+    /// matched / true buds.
+    pub recall: f64,
+    /// Matched buds with a pose.
+    pub poses: usize,
+    /// Correct poses (Z within 15 degrees, origin within 5 mm) / matched buds.
+    pub pose_correct_rate: f64,
+    /// Correct poses / true buds (detection and pose together).
+    pub pose_correct_of_truth: f64,
+    /// Median origin error of the matched poses, mm.
+    pub origin_mm_median: f64,
+    /// Median Z error of the matched poses, degrees.
+    pub z_deg_median: f64,
+}
+
+/// One detection of a replay to score: box, score and camera-frame pose.
+pub type ScoredDetection = ([f32; 4], f32, Option<Pose>);
+
+/// Scores frames' detections and camera-frame poses against the truth. `frames` holds per
+/// frame its `seq` and its detections; true buds less visible than
+/// `min_visible` are neither counted nor matched (a detection of one is not a false positive).
+pub fn score_replay(
+    truth: &SceneTruth,
+    frames: &[(u64, Vec<ScoredDetection>)],
+    min_visible: f64,
+) -> ReplayScore {
+    use crate::detect::decode::iou;
+    let by_seq: std::collections::HashMap<u64, &SceneTruthFrame> =
+        truth.frames.iter().map(|f| (f.seq, f)).collect();
+    let (mut truth_buds, mut detections, mut matched, mut poses, mut correct) = (0, 0, 0, 0, 0);
+    let (mut origin, mut z) = (Vec::new(), Vec::new());
+    let mut scored = 0;
+    for (seq, dets) in frames {
+        let Some(t) = by_seq.get(seq) else { continue };
+        scored += 1;
+        let mut taken = vec![false; t.buds.len()];
+        let counted = |b: &SceneTruthBud| b.visible >= min_visible;
+        truth_buds += t.buds.iter().filter(|b| counted(b)).count();
+        let mut order: Vec<usize> = (0..dets.len()).collect();
+        order.sort_by(|&a, &b| dets[b].1.total_cmp(&dets[a].1));
+        for i in order {
+            let (bbox, _, pose) = &dets[i];
+            let best = (0..t.buds.len())
+                .filter(|&j| !taken[j])
+                .map(|j| (j, iou(bbox, &t.buds[j].bbox)))
+                .filter(|&(_, o)| o >= 0.5)
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            match best {
+                Some((j, _)) => {
+                    taken[j] = true;
+                    if !counted(&t.buds[j]) {
+                        continue;
+                    }
+                    detections += 1;
+                    matched += 1;
+                    if let (Some(p), Some(tp)) = (pose, Pose::from_vertices(&t.buds[j].vertices)) {
+                        poses += 1;
+                        let d = Deviation::between(p, &tp);
+                        correct += usize::from(d.correct());
+                        origin.push(d.origin_m * 1e3);
+                        z.push(d.z_deg);
+                    }
+                }
+                None => detections += 1,
+            }
+        }
+    }
+    let ratio = |a: usize, b: usize| {
+        if b == 0 {
+            f64::NAN
+        } else {
+            a as f64 / b as f64
+        }
+    };
+    ReplayScore {
+        frames: scored,
+        truth_buds,
+        detections,
+        matched,
+        precision: ratio(matched, detections),
+        recall: ratio(matched, truth_buds),
+        poses,
+        pose_correct_rate: ratio(correct, matched),
+        pose_correct_of_truth: ratio(correct, truth_buds),
+        origin_mm_median: percentile(&origin, 0.5),
+        z_deg_median: percentile(&z, 0.5),
+    }
+}
+
+/// A detector that returns a recording's true boxes (score 1), for measuring the stages
+/// after detection on their own (`teabud replay --detector truth`).
+pub struct TruthDetect {
+    names: Vec<String>,
+    boxes: std::collections::HashMap<u64, Vec<(u32, [f32; 4])>>,
+}
+
+impl TruthDetect {
+    /// The true boxes of buds visible at least `min_visible`.
+    pub fn new(truth: &SceneTruth, min_visible: f64) -> Self {
+        let boxes = truth
+            .frames
+            .iter()
+            .map(|f| {
+                let b = f
+                    .buds
+                    .iter()
+                    .filter(|b| b.visible >= min_visible)
+                    .map(|b| (b.class, b.bbox))
+                    .collect();
+                (f.seq, b)
+            })
+            .collect();
+        Self {
+            names: truth.classes.clone(),
+            boxes,
+        }
+    }
+}
+
+impl crate::pipeline::Detect for TruthDetect {
+    fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    fn detect(
+        &mut self,
+        frame: &crate::source::RgbdFrame,
+        out: &mut crate::detect::Detections,
+    ) -> Result<(), String> {
+        out.clear();
+        for &(class_id, bbox) in self.boxes.get(&frame.seq).into_iter().flatten() {
+            let d = crate::detect::Detection {
+                class_id,
+                score: 1.0,
+                bbox,
+            };
+            if out.push(d).is_err() {
+                break;
+            }
+        }
+        Ok(())
+    }
+}

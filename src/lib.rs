@@ -6,7 +6,9 @@
 //!
 //! Layout follows the dataflow: [`source`] (recordings, synthetic data) -> [`cloud`] (camera
 //! model, alignment, extraction of the bud's cloud, filters) -> [`pose`] (OPVSM, PCA
-//! baseline); [`config`] holds the settings. Algorithm modules are pure.
+//! baseline) -> [`sink`] (the output schema, JSON Lines, UDP); [`pipeline`] runs the stages
+//! on threads joined by bounded channels; [`config`] holds the settings. Algorithm modules
+//! are pure.
 
 #![warn(missing_docs)]
 
@@ -14,5 +16,7 @@ pub mod cloud;
 pub mod config;
 pub mod detect;
 pub mod eval;
+pub mod pipeline;
 pub mod pose;
+pub mod sink;
 pub mod source;

@@ -10,6 +10,7 @@ mod eval_scene;
 mod frames_cmd;
 mod loss_cmd;
 mod pose_cmd;
+mod replay;
 mod svg;
 mod synth;
 
@@ -46,6 +47,14 @@ enum Command {
     EvalExtract(eval_extract::EvalExtractCmd),
     /// Rendered tea-field frames (true boxes) against the cloud generator: pose accuracy.
     EvalScene(eval_scene::EvalSceneCmd),
+    /// Replay a recording through the whole pipeline: poses as JSON Lines / UDP, a summary.
+    Replay(replay::ReplayCmd),
+    /// The live service (until the camera source exists: on `[source] recording`, paced).
+    Run(replay::RunCmd),
+    /// Replay a synthetic recording (lossless) and score it against its gt.json.
+    EvalReplay(replay::EvalReplayCmd),
+    /// The configuration file: print the documented default, or check a file.
+    Config(replay::ConfigCmd),
     /// Recordings: what they hold, and export to the directory format.
     #[command(subcommand)]
     Frames(frames_cmd::FramesCmd),
@@ -179,6 +188,14 @@ pub fn check_noise(noise: f64) -> anyhow::Result<()> {
 /// Parses and runs the command line.
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
+    // Logs (tracing) to stderr; RUST_LOG=teabud=debug shows spans per stage and every drop.
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     match cli.command {
         Command::Pose(c) => c.run(),
         Command::Detect(c) => c.run(),
@@ -189,5 +206,9 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::EvalExtract(c) => c.run(),
         Command::Frames(c) => c.run(),
         Command::EvalScene(c) => c.run(),
+        Command::Replay(c) => c.run(),
+        Command::Run(c) => c.run(),
+        Command::EvalReplay(c) => c.run(),
+        Command::Config(c) => c.run(),
     }
 }

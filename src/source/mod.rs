@@ -8,6 +8,7 @@ pub mod db3;
 pub mod dir;
 pub mod frame;
 pub mod image;
+pub mod repeat;
 pub mod synth;
 
-pub use frame::{FrameSource, RgbdFrame, SourceError, StreamInfo, open};
+pub use frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo, open};

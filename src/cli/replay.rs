@@ -1,0 +1,527 @@
+//! `teabud replay`, `teabud run`, `teabud eval-replay`, `teabud config`: the service.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context;
+use clap::{Args, ValueEnum};
+use teabud::cloud::ply::{self, WriteFormat};
+use teabud::config::{Config, DEFAULT_TOML, Policy};
+use teabud::detect::{Detector, Model};
+use teabud::eval::{SceneTruth, TruthDetect, score_replay};
+use teabud::pipeline::stats::{RunSummary, Stat};
+use teabud::pipeline::{Detect, ModelDetect, RunOptions};
+use teabud::sink::{FrameOutput, OutputSpec, Sink, SinkError};
+use teabud::source::image::write_rgb_png;
+use teabud::source::repeat::Repeat;
+
+use super::draw::Canvas;
+
+/// Which detector a replay uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DetectorKind {
+    /// The ONNX model of the config (`detect.model`, or `--model`).
+    Model,
+    /// The recording's true boxes (its `gt.json`): measures the stages after detection.
+    Truth,
+}
+
+/// Options shared by `replay` and `eval-replay`.
+#[derive(Args, Debug, Clone)]
+pub struct ReplayArgs {
+    /// The recording (directory format, ROS 1 .bag, ROS 2 .db3).
+    recording: PathBuf,
+    /// Config file (TOML); defaults apply to everything it leaves out.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// ONNX model, overriding `detect.model`.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Detector.
+    #[arg(long, value_enum, default_value_t = DetectorKind::Model)]
+    detector: DetectorKind,
+    /// Play the recording this many times in a row (soak runs, steady memory).
+    #[arg(long = "loop", default_value_t = 1)]
+    repeat: u64,
+    /// Stop after this many frames.
+    #[arg(long = "max-frames")]
+    max_frames: Option<u64>,
+    /// Extraction + pose workers, overriding `pipeline.workers`.
+    #[arg(long)]
+    workers: Option<usize>,
+}
+
+#[derive(Args)]
+pub struct ReplayCmd {
+    #[command(flatten)]
+    args: ReplayArgs,
+    /// Where poses go (repeatable): `jsonl:-` (stdout), `jsonl:PATH`, `udp:HOST:PORT`.
+    #[arg(long = "output", default_value = "jsonl:-")]
+    outputs: Vec<String>,
+    /// Pace the recording at its timestamps under the live policy (frames that arrive while
+    /// the detector is busy are dropped, as on the robot).
+    #[arg(long)]
+    realtime: bool,
+    /// Write each frame with boxes, pose axes and picking points here (PNG per frame).
+    #[arg(long)]
+    annotate: Option<PathBuf>,
+    /// Write each bud's cloud with its fitted graph here (PLY per bud).
+    #[arg(long = "save-clouds")]
+    save_clouds: Option<PathBuf>,
+    /// Write the closing summary here as JSON.
+    #[arg(long = "summary-json")]
+    summary_json: Option<PathBuf>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+pub struct RunCmd {
+    /// Config file (TOML): `[source]` names the recording until the camera source exists.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct EvalReplayCmd {
+    #[command(flatten)]
+    args: ReplayArgs,
+    /// True buds less visible than this are not counted (the YOLO labels' threshold).
+    #[arg(long = "min-visible", default_value_t = 0.3)]
+    min_visible: f64,
+    /// Print the scores as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct ConfigCmd {
+    /// Print the default configuration, every field documented.
+    #[arg(long = "print-default")]
+    print_default: bool,
+    /// Check a config file and print it with every default filled in.
+    #[arg(long)]
+    check: Option<PathBuf>,
+}
+
+fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
+    match path {
+        Some(p) => Ok(Config::load(p)?),
+        None => Ok(Config::default()),
+    }
+}
+
+/// Stop flag set by SIGINT/SIGTERM; a second signal exits at once.
+fn stop_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [SIGINT, SIGTERM] {
+        signal_hook::flag::register_conditional_shutdown(sig, 1, Arc::clone(&stop))?;
+        signal_hook::flag::register(sig, Arc::clone(&stop))?;
+    }
+    Ok(stop)
+}
+
+impl ReplayArgs {
+    fn setup(&self) -> anyhow::Result<(Config, Box<dyn Detect>, Option<SceneTruth>)> {
+        let mut config = load_config(self.config.as_deref())?;
+        if let Some(m) = &self.model {
+            config.detect.model = m.clone();
+        }
+        if let Some(w) = self.workers {
+            config.pipeline.workers = w;
+        }
+        config.validate().map_err(anyhow::Error::msg)?;
+        let gt = self.recording.join("gt.json");
+        let truth = if gt.is_file() {
+            Some(SceneTruth::load(&gt).map_err(anyhow::Error::msg)?)
+        } else {
+            None
+        };
+        let detect: Box<dyn Detect> = match self.detector {
+            DetectorKind::Model => model_detect(&config)?,
+            DetectorKind::Truth => {
+                let t = truth.as_ref().with_context(|| {
+                    format!(
+                        "--detector truth needs {} (a synthetic recording's truth)",
+                        gt.display()
+                    )
+                })?;
+                Box::new(TruthDetect::new(t, 0.3))
+            }
+        };
+        Ok((config, detect, truth))
+    }
+
+    fn source(&self) -> anyhow::Result<Box<dyn teabud::source::FrameSource>> {
+        Ok(Box::new(Repeat::open(&self.recording, self.repeat)?))
+    }
+}
+
+fn model_detect(config: &Config) -> anyhow::Result<Box<dyn Detect>> {
+    let names = (!config.detect.class_names.is_empty()).then_some(&config.detect.class_names[..]);
+    let model = Model::load(&config.detect.model, None, names)
+        .with_context(|| "loading the detector (detect.model)")?;
+    Ok(Box::new(ModelDetect::new(
+        Detector::new(model),
+        config.detect.decode(),
+    )))
+}
+
+impl ReplayCmd {
+    pub fn run(self) -> anyhow::Result<ExitCode> {
+        let (config, detect, _) = self.args.setup()?;
+        let mut sinks: Vec<Box<dyn Sink>> = Vec::new();
+        for o in &self.outputs {
+            sinks.push(o.parse::<OutputSpec>()?.open()?);
+        }
+        if let Some(dir) = &self.annotate {
+            sinks.push(Box::new(Annotate::new(dir)?));
+        }
+        if let Some(dir) = &self.save_clouds {
+            sinks.push(Box::new(SaveClouds::new(dir)?));
+        }
+        let total = frame_count(&self.args.recording).map(|n| n * self.args.repeat.max(1));
+        let total = match (total, self.args.max_frames) {
+            (Some(t), Some(m)) => Some(t.min(m)),
+            (t, m) => t.or(m),
+        };
+        if !self.quiet {
+            sinks.push(Box::new(Progress::new(total)));
+        }
+        let options = RunOptions {
+            policy: Some(if self.realtime {
+                Policy::Live
+            } else {
+                Policy::Lossless
+            }),
+            realtime: self.realtime,
+            keep_clouds: self.save_clouds.is_some(),
+            max_frames: self.args.max_frames,
+            ..Default::default()
+        };
+        let stop = stop_on_signals()?;
+        let summary =
+            teabud::pipeline::run(self.args.source()?, detect, &config, &options, sinks, &stop);
+        finish(&summary, self.summary_json.as_deref())
+    }
+}
+
+impl RunCmd {
+    pub fn run(self) -> anyhow::Result<ExitCode> {
+        let config = load_config(self.config.as_deref())?;
+        let detect = model_detect(&config)?;
+        let mut sinks: Vec<Box<dyn Sink>> = Vec::new();
+        for o in &config.output.sinks {
+            sinks.push(o.parse::<OutputSpec>()?.open()?);
+        }
+        let src = &config.source;
+        let source =
+            Repeat::open(&src.recording, src.repeat).with_context(|| "opening source.recording")?;
+        let options = RunOptions {
+            realtime: true,
+            ..Default::default()
+        };
+        tracing::info!(recording = %src.recording.display(), "teabud run: live service on a recording (the camera source is not built yet)");
+        let stop = stop_on_signals()?;
+        let summary =
+            teabud::pipeline::run(Box::new(source), detect, &config, &options, sinks, &stop);
+        finish(&summary, None)
+    }
+}
+
+/// Collects the outputs a scorer needs.
+struct Collect(Arc<Mutex<Vec<FrameOutput>>>);
+
+impl Sink for Collect {
+    fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
+        let mut f = frame.clone();
+        f.color = None;
+        self.0.lock().expect("not poisoned").push(f);
+        Ok(())
+    }
+}
+
+impl EvalReplayCmd {
+    pub fn run(self) -> anyhow::Result<ExitCode> {
+        let (config, detect, truth) = self.args.setup()?;
+        let truth = truth.with_context(|| {
+            format!(
+                "{}: no gt.json (eval-replay needs a recording with ground truth)",
+                self.args.recording.display()
+            )
+        })?;
+        let out = Arc::new(Mutex::new(Vec::new()));
+        let options = RunOptions {
+            policy: Some(Policy::Lossless),
+            up_by_seq: truth.frames.iter().map(|f| (f.seq, f.up)).collect(),
+            max_frames: self.args.max_frames,
+            ..Default::default()
+        };
+        let stop = stop_on_signals()?;
+        let summary = teabud::pipeline::run(
+            self.args.source()?,
+            detect,
+            &config,
+            &options,
+            vec![Box::new(Collect(Arc::clone(&out)))],
+            &stop,
+        );
+        let frames = out.lock().expect("not poisoned");
+        let scored: Vec<_> = frames
+            .iter()
+            .map(|f| {
+                let dets = f
+                    .record
+                    .buds
+                    .iter()
+                    .zip(&f.camera_poses)
+                    .map(|(b, p)| (b.bbox, b.score, *p))
+                    .collect();
+                (f.record.seq, dets)
+            })
+            .collect();
+        let score = score_replay(&truth, &scored, self.min_visible);
+        if self.json {
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&serde_json::json!({
+                    "precision": score.precision, "recall": score.recall,
+                    "pose_correct_rate": score.pose_correct_rate, "score": score, "summary": summary,
+                }))?
+            );
+        } else {
+            println!(
+                "{} frames, {} true buds, {} detections, {} matched (IoU >= 0.5)",
+                score.frames, score.truth_buds, score.detections, score.matched
+            );
+            println!(
+                "precision {:.3}  recall {:.3}  correct poses {:.1} % of matched ({:.1} % of all true buds)",
+                score.precision,
+                score.recall,
+                100.0 * score.pose_correct_rate,
+                100.0 * score.pose_correct_of_truth
+            );
+            println!(
+                "matched poses: origin error median {:.2} mm, Z error median {:.2} deg",
+                score.origin_mm_median, score.z_deg_median
+            );
+            print_summary(&summary);
+        }
+        Ok(ExitCode::SUCCESS)
+    }
+}
+
+impl ConfigCmd {
+    pub fn run(self) -> anyhow::Result<ExitCode> {
+        if let Some(p) = &self.check {
+            let c = Config::load(p)?;
+            print!("{}", toml::to_string(&c)?);
+            eprintln!("{}: valid", p.display());
+        } else if self.print_default {
+            print!("{DEFAULT_TOML}");
+        } else {
+            anyhow::bail!("nothing to do: --print-default or --check FILE");
+        }
+        Ok(ExitCode::SUCCESS)
+    }
+}
+
+/// Frames in a directory recording (for the progress bar), if it is one.
+fn frame_count(path: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(path.join("frames.jsonl")).ok()?;
+    Some(text.lines().filter(|l| !l.trim().is_empty()).count() as u64)
+}
+
+fn finish(summary: &RunSummary, json: Option<&Path>) -> anyhow::Result<ExitCode> {
+    print_summary(summary);
+    if let Some(p) = json {
+        std::fs::write(p, serde_json::to_string_pretty(summary)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(e) = &summary.sink_error {
+        anyhow::bail!("an output failed: {e}");
+    }
+    if let Some(e) = &summary.source_error {
+        eprintln!("teabud: the recording stopped early: {e}");
+        return Ok(ExitCode::from(1));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn print_summary(s: &RunSummary) {
+    let row = |name: &str, st: &Stat| {
+        eprintln!(
+            "  {name:<8} {:>7} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
+            st.n, st.p50, st.p95, st.p99, st.max
+        )
+    };
+    eprintln!(
+        "frames: {} captured, {} processed, {} dropped{}; {} buds, {} poses ({} cut short by the budget); {:.1} frames/s over {:.1} s",
+        s.captured,
+        s.processed,
+        s.dropped,
+        if s.frame_errors > 0 {
+            format!(" ({} failed)", s.frame_errors)
+        } else {
+            String::new()
+        },
+        s.buds,
+        s.poses,
+        s.truncated,
+        s.fps,
+        s.wall_s
+    );
+    eprintln!("  stage          n   p50 ms   p95 ms   p99 ms   max ms");
+    row("queue", &s.stages.queue);
+    row("detect", &s.stages.detect);
+    row("extract", &s.stages.extract);
+    row("pose", &s.stages.pose);
+    row("latency", &s.stages.latency);
+    let m = s.misses;
+    eprintln!(
+        "deadline misses: detect {}, extract {}, pose {}, frame {}{}",
+        m.detect,
+        m.extract,
+        m.pose,
+        m.total,
+        if s.stopped {
+            "; stopped by a signal"
+        } else {
+            ""
+        }
+    );
+}
+
+/// A progress bar on stderr (hidden when stderr is not a terminal).
+struct Progress(indicatif::ProgressBar);
+
+impl Progress {
+    fn new(total: Option<u64>) -> Self {
+        let bar = match total {
+            Some(n) => indicatif::ProgressBar::new(n),
+            None => indicatif::ProgressBar::no_length(),
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:40} {pos}/{len} frames {per_sec} {msg} [{elapsed_precise}]",
+            )
+            .expect("valid template"),
+        );
+        Self(bar)
+    }
+}
+
+impl Sink for Progress {
+    fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
+        let poses = frame
+            .record
+            .buds
+            .iter()
+            .filter(|b| b.pose.is_some())
+            .count();
+        self.0
+            .set_message(format!("{} buds, {poses} poses", frame.record.buds.len()));
+        self.0.inc(1);
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<(), SinkError> {
+        self.0.finish_and_clear();
+        Ok(())
+    }
+}
+
+fn io_error(path: &Path, e: impl std::fmt::Display) -> SinkError {
+    SinkError::Io {
+        target: path.display().to_string(),
+        source: std::io::Error::other(e.to_string()),
+    }
+}
+
+fn create_dir(dir: &Path) -> Result<PathBuf, SinkError> {
+    std::fs::create_dir_all(dir).map_err(|e| io_error(dir, e))?;
+    Ok(dir.to_path_buf())
+}
+
+/// Frames with boxes (green: posed, orange: no pose), pose axes and picking points.
+struct Annotate(PathBuf);
+
+impl Annotate {
+    fn new(dir: &Path) -> anyhow::Result<Self> {
+        Ok(Self(create_dir(dir)?))
+    }
+}
+
+impl Sink for Annotate {
+    fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
+        let Some(color) = &frame.color else {
+            return Ok(());
+        };
+        let mut canvas = Canvas::from_bytes(color.width, color.height, &color.rgb);
+        for (bud, pose) in frame.record.buds.iter().zip(&frame.camera_poses) {
+            match pose {
+                Some(p) => {
+                    canvas.rect(bud.bbox, [60, 255, 60]);
+                    canvas.axes(p, &frame.camera, 0.015);
+                    // The picking point, a white cross (its distance below the origin is the
+                    // same in every frame the record may be in).
+                    let d = bud.pose.as_ref().map_or(0.0, |r| {
+                        let o = nalgebra::Vector3::from(r.origin);
+                        (nalgebra::Vector3::from(r.picking_point) - o).norm()
+                    });
+                    let pick = p.picking_point(d);
+                    let [u, v] =
+                        frame
+                            .camera
+                            .project(&[pick.x as f32, pick.y as f32, pick.z as f32]);
+                    canvas.line([u - 3.0, v], [u + 3.0, v], [255, 255, 255], 1);
+                    canvas.line([u, v - 3.0], [u, v + 3.0], [255, 255, 255], 1);
+                }
+                None => canvas.rect(bud.bbox, [255, 150, 0]),
+            }
+        }
+        let path = self.0.join(format!("{:06}.png", frame.record.index));
+        write_rgb_png(&path, color.width, color.height, &canvas.rgb).map_err(|e| io_error(&path, e))
+    }
+}
+
+/// A PLY per bud: its cloud (grey), the searched vertices (red) and the graph's edges
+/// (yellow, sampled as points, so any point-cloud viewer shows them).
+struct SaveClouds(PathBuf);
+
+impl SaveClouds {
+    fn new(dir: &Path) -> anyhow::Result<Self> {
+        Ok(Self(create_dir(dir)?))
+    }
+}
+
+impl Sink for SaveClouds {
+    fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
+        for (id, c) in frame.clouds.iter().enumerate() {
+            let Some(c) = c else { continue };
+            let mut points = c.points.clone();
+            let mut colors = vec![[170, 170, 170]; points.len()];
+            if let Some(v0) = c.vertices.first() {
+                for v in &c.vertices[1..] {
+                    for k in 1..20 {
+                        let t = k as f32 / 20.0;
+                        points.push([0, 1, 2].map(|i| v0[i] + (v[i] - v0[i]) * t));
+                        colors.push([255, 220, 0]);
+                    }
+                }
+            }
+            points.extend_from_slice(&c.vertices);
+            colors.extend(std::iter::repeat_n([255, 0, 0], c.vertices.len()));
+            let path = self
+                .0
+                .join(format!("{:06}_bud{id:02}.ply", frame.record.index));
+            ply::write(&path, &points, Some(&colors), WriteFormat::BinaryLe)
+                .map_err(|e| io_error(&path, e))?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,610 @@
+//! The service: a thread per stage joined by bounded crossbeam channels.
+//!
+//! ```text
+//! source ──frames (queue)──▶ detect ──bud jobs──▶ workers × N ──results──▶ sink
+//!   │  live: oldest waiting      │   (align,          (extract + pose,        (assemble frames,
+//!   │  frame dropped, counted    │    detect)          per-bud budgets)        order, emit)
+//!   └────────────────────────────┴── frame headers ─────────────────────────▶
+//! ```
+//!
+//! Frames are never lost silently: the source counts every frame it reads (`captured`), a
+//! frame waiting for the detector is dropped only under [`Policy::Live`] when a newer one
+//! arrives (`dropped`), and every other frame reaches the sinks (`processed`), with its buds'
+//! poses or the reason each has none. A stop request (SIGINT/SIGTERM in the binary) stops
+//! the source; the frames in flight are finished and the sinks flushed.
+//!
+//! Each bud is one job, so the workers share a frame's buds and the frame's latency falls
+//! with more workers. The pose search of a bud stops at `budget.pose_ms` or at what is left
+//! of the frame's `budget.total_ms`, whichever comes first, and says it was cut short.
+
+pub mod stats;
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{Receiver, Sender, TrySendError, bounded};
+use tracing::{debug, info_span, warn};
+
+use crate::cloud::Point;
+use crate::cloud::align::Aligner;
+use crate::cloud::camera::Intrinsics;
+use crate::cloud::extract::{DepthView, Extractor};
+use crate::config::{Config, Policy};
+use crate::detect::{DecodeParams, Detection, Detections, Detector};
+use crate::pose::{Pose, PoseEstimator};
+use crate::sink::{
+    BudCloud, BudRecord, BudTimes, FrameOutput, FrameRecord, FrameTimes, PoseRecord, SCHEMA, Sink,
+};
+use crate::source::{ColorImage, FrameSource, RgbdFrame};
+use stats::{Histogram, Misses, RunSummary, Stages};
+
+/// The detection stage: a frame in, its detections (colour pixels) out.
+pub trait Detect: Send {
+    /// Class names, by class id.
+    fn names(&self) -> &[String];
+    /// Detects the buds of `frame` into `out` (cleared first). An error fails the frame
+    /// (recorded in its output), not the run.
+    fn detect(&mut self, frame: &RgbdFrame, out: &mut Detections) -> Result<(), String>;
+}
+
+/// The detector of a YOLO ONNX model.
+pub struct ModelDetect {
+    detector: Detector,
+    params: DecodeParams,
+}
+
+impl ModelDetect {
+    /// Wraps a loaded detector with its decoding settings.
+    pub fn new(detector: Detector, params: DecodeParams) -> Self {
+        Self { detector, params }
+    }
+}
+
+impl Detect for ModelDetect {
+    fn names(&self) -> &[String] {
+        self.detector.model().names()
+    }
+
+    fn detect(&mut self, frame: &RgbdFrame, out: &mut Detections) -> Result<(), String> {
+        let Some(c) = &frame.color else {
+            out.clear();
+            return Err("the frame has no colour image".into());
+        };
+        self.detector
+            .detect(&c.rgb, [c.width, c.height], &self.params, out)
+            .map_err(|e| e.to_string())
+    }
+}
+
+/// How one run is driven.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Drop policy.
+    pub policy: Option<Policy>,
+    /// Pace the source at its timestamps (a recording played as if live).
+    pub realtime: bool,
+    /// Keep each bud's cloud and vertices in the outputs (for `--save-clouds`).
+    pub keep_clouds: bool,
+    /// World-up in the camera frame per frame `seq` (e.g. from the arm's pose, or a
+    /// recording's ground truth); frames not in it use the config's.
+    pub up_by_seq: HashMap<u64, [f64; 3]>,
+    /// Stop after this many frames read.
+    pub max_frames: Option<u64>,
+}
+
+/// A frame as read, with the instant it was read.
+struct Captured {
+    index: u64,
+    frame: RgbdFrame,
+    at: Instant,
+}
+
+/// What the workers share of one frame.
+struct FrameCtx {
+    index: u64,
+    depth: Vec<u16>,
+    depth_scale: f32,
+    camera: Intrinsics,
+    up: [f64; 3],
+    deadline: Instant,
+}
+
+struct BudJob {
+    ctx: Arc<FrameCtx>,
+    id: usize,
+    det: Detection,
+}
+
+struct Header {
+    record: FrameRecord,
+    at: Instant,
+    color: Option<Arc<ColorImage>>,
+    camera: Intrinsics,
+    detections: Vec<Detection>,
+}
+
+struct BudResult {
+    index: u64,
+    id: usize,
+    record: BudRecord,
+    cloud: Option<BudCloud>,
+    pose: Option<Pose>,
+}
+
+enum ToSink {
+    Header(Box<Header>),
+    Bud(Box<BudResult>),
+}
+
+/// Everything the sink thread counts.
+#[derive(Default)]
+struct Tally {
+    processed: u64,
+    frame_errors: u64,
+    buds: u64,
+    poses: u64,
+    truncated: u64,
+    queue: Histogram,
+    detect: Histogram,
+    extract: Histogram,
+    pose: Histogram,
+    latency: Histogram,
+    misses: Misses,
+    sink_error: Option<String>,
+}
+
+/// Runs `source` through detection, extraction and pose into `sinks` until the source ends
+/// or `stop` is set. `config` must be valid ([`Config::validate`]).
+pub fn run(
+    source: Box<dyn FrameSource>,
+    detect: Box<dyn Detect>,
+    config: &Config,
+    options: &RunOptions,
+    sinks: Vec<Box<dyn Sink>>,
+    stop: &AtomicBool,
+) -> RunSummary {
+    let started = Instant::now();
+    let policy = options.policy.unwrap_or(config.pipeline.policy);
+    let workers = config.pipeline.workers.max(1);
+    let (frame_tx, frame_rx) = bounded::<Captured>(config.pipeline.queue.max(1));
+    let (job_tx, job_rx) = bounded::<BudJob>(workers * 4);
+    let (sink_tx, sink_rx) = bounded::<ToSink>(1024);
+    let names: Vec<String> = detect.names().to_vec();
+
+    let (source_end, tally) = std::thread::scope(|s| {
+        let drop_rx = frame_rx.clone();
+        let source_thread =
+            s.spawn(move || source_stage(source, frame_tx, drop_rx, policy, options, stop));
+        let detect_sink = sink_tx.clone();
+        s.spawn(move || detect_stage(detect, frame_rx, job_tx, detect_sink, config, options));
+        for _ in 0..workers {
+            let (jobs, out) = (job_rx.clone(), sink_tx.clone());
+            s.spawn(move || worker_stage(jobs, out, config, options.keep_clouds));
+        }
+        drop((job_rx, sink_tx));
+        let tally = sink_stage(sink_rx, sinks, &names, config, policy, stop);
+        (source_thread.join().expect("source thread"), tally)
+    });
+    let (captured, dropped, source_error) = source_end;
+    let wall_s = started.elapsed().as_secs_f64();
+    RunSummary {
+        captured,
+        processed: tally.processed,
+        dropped,
+        frame_errors: tally.frame_errors,
+        buds: tally.buds,
+        poses: tally.poses,
+        truncated: tally.truncated,
+        stages: Stages {
+            queue: tally.queue.stat(),
+            detect: tally.detect.stat(),
+            extract: tally.extract.stat(),
+            pose: tally.pose.stat(),
+            latency: tally.latency.stat(),
+        },
+        misses: tally.misses,
+        wall_s,
+        fps: tally.processed as f64 / wall_s.max(1e-9),
+        source_error,
+        sink_error: tally.sink_error,
+        stopped: stop.load(Ordering::Relaxed),
+    }
+}
+
+/// Reads frames, paces them (`--realtime`), and under the live policy makes room for a new
+/// frame by dropping the oldest one waiting. Returns (captured, dropped, error).
+fn source_stage(
+    mut source: Box<dyn FrameSource>,
+    tx: Sender<Captured>,
+    waiting: Receiver<Captured>,
+    policy: Policy,
+    options: &RunOptions,
+    stop: &AtomicBool,
+) -> (u64, u64, Option<String>) {
+    let (mut captured, mut dropped, mut error) = (0u64, 0u64, None);
+    let mut clock: Option<(Instant, f64)> = None;
+    while !stop.load(Ordering::Relaxed) && options.max_frames.is_none_or(|m| captured < m) {
+        let frame = match source.next_frame() {
+            None => break,
+            Some(Err(e)) => {
+                warn!(error = %e, "source stopped");
+                error = Some(e.to_string());
+                break;
+            }
+            Some(Ok(f)) => f,
+        };
+        if options.realtime {
+            let ts = frame.depth_timestamp_ms;
+            let (t0, ts0) = *clock.get_or_insert((Instant::now(), ts));
+            let due = t0 + Duration::from_secs_f64(((ts - ts0) / 1e3).max(0.0));
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+        }
+        let mut item = Captured {
+            index: captured,
+            frame,
+            at: Instant::now(),
+        };
+        captured += 1;
+        loop {
+            match tx.try_send(item) {
+                Ok(()) => break,
+                Err(TrySendError::Disconnected(_)) => return (captured, dropped, error),
+                Err(TrySendError::Full(back)) => match policy {
+                    Policy::Live => {
+                        item = back;
+                        if let Ok(old) = waiting.try_recv() {
+                            debug!(index = old.index, "dropped: the detector is busy");
+                            dropped += 1;
+                        }
+                    }
+                    Policy::Lossless => {
+                        if tx.send(back).is_err() {
+                            return (captured, dropped, error);
+                        }
+                        break;
+                    }
+                },
+            }
+        }
+    }
+    (captured, dropped, error)
+}
+
+/// Aligns depth to colour when needed, detects, sends the frame's header to the sink and
+/// one job per bud to the workers.
+fn detect_stage(
+    mut detect: Box<dyn Detect>,
+    frames: Receiver<Captured>,
+    jobs: Sender<BudJob>,
+    sink: Sender<ToSink>,
+    config: &Config,
+    options: &RunOptions,
+) {
+    let mut aligner = Aligner::new();
+    let mut dets = Detections::new();
+    let total = Duration::from_secs_f64(config.budget.total_ms / 1e3);
+    let up = config.up();
+    for Captured { index, frame, at } in frames {
+        let _span = info_span!("detect", index, seq = frame.seq).entered();
+        let t0 = Instant::now();
+        let mut error = detect.detect(&frame, &mut dets).err();
+        let camera = frame.color_intrinsics;
+        let depth = if frame.aligned {
+            frame.depth
+        } else {
+            let mut out = Vec::new();
+            if let Err(e) = aligner.align(
+                &frame.depth,
+                &frame.depth_intrinsics,
+                frame.depth_scale,
+                &frame.depth_to_color,
+                &frame.color_intrinsics,
+                &mut out,
+            ) {
+                error.get_or_insert(format!("depth alignment: {e}"));
+            }
+            out
+        };
+        if error.is_some() {
+            dets.clear();
+        }
+        let detect_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let record = FrameRecord {
+            schema: SCHEMA,
+            index,
+            seq: frame.seq,
+            depth_timestamp_ms: frame.depth_timestamp_ms,
+            color_timestamp_ms: frame.color_timestamp_ms,
+            frame: if config.output.camera_to_base.is_some() {
+                "base"
+            } else {
+                "camera"
+            },
+            error,
+            buds: Vec::new(),
+            times_ms: FrameTimes {
+                queue: (t0 - at).as_secs_f64() * 1e3,
+                detect: detect_ms,
+                latency: 0.0,
+            },
+        };
+        let header = Header {
+            record,
+            at,
+            color: frame.color,
+            camera,
+            detections: dets.to_vec(),
+        };
+        if sink.send(ToSink::Header(Box::new(header))).is_err() {
+            return;
+        }
+        let ctx = Arc::new(FrameCtx {
+            index,
+            depth,
+            depth_scale: frame.depth_scale,
+            camera,
+            up: options.up_by_seq.get(&frame.seq).copied().unwrap_or(up),
+            deadline: at + total,
+        });
+        for (id, det) in dets.iter().enumerate() {
+            let job = BudJob {
+                ctx: Arc::clone(&ctx),
+                id,
+                det: *det,
+            };
+            if jobs.send(job).is_err() {
+                return;
+            }
+        }
+    }
+}
+
+/// Extraction and pose of one bud at a time, buffers reused across buds.
+fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, keep_clouds: bool) {
+    let mut extractor = Extractor::new();
+    let mut estimator = PoseEstimator::new();
+    let mut cloud: Vec<Point> = Vec::new();
+    let pose_budget = Duration::from_secs_f64(config.budget.pose_ms / 1e3);
+    for BudJob { ctx, id, det } in jobs {
+        let _span = info_span!("bud", index = ctx.index, id).entered();
+        let t0 = Instant::now();
+        let view = DepthView {
+            data: &ctx.depth,
+            scale: ctx.depth_scale,
+        };
+        let extracted = extractor.extract(view, &ctx.camera, det.bbox, &config.extract, &mut cloud);
+        let t1 = Instant::now();
+        let mut record = BudRecord {
+            id,
+            class_id: det.class_id,
+            class: String::new(),
+            score: det.score,
+            bbox: det.bbox,
+            cloud_points: 0,
+            points_used: 0,
+            pose: None,
+            loss: None,
+            iterations: 0,
+            truncated: false,
+            no_pose: None,
+            times_ms: BudTimes {
+                extract: (t1 - t0).as_secs_f64() * 1e3,
+                pose: 0.0,
+            },
+        };
+        let (mut kept, mut pose) = (None, None);
+        match extracted {
+            Err(e) => record.no_pose = Some(format!("no cloud: {e}")),
+            Ok(_) => {
+                record.cloud_points = cloud.len();
+                // The bud's budget, or what is left of the frame's, with 1 ms at least so a
+                // late frame still gets the best of a short search.
+                let left = ctx.deadline.saturating_duration_since(t1);
+                let budget = pose_budget.min(left).max(Duration::from_millis(1));
+                let params = crate::pose::PoseParams {
+                    up: ctx.up,
+                    ..config.pose.params(budget)
+                };
+                match estimator.estimate(&cloud, &params) {
+                    Ok(e) => {
+                        record.points_used = e.points_used;
+                        record.loss = e.loss;
+                        record.iterations = e.iterations;
+                        record.truncated = e.truncated;
+                        record.pose = Some(pose_record(&e.pose, &e.picking_point));
+                        pose = Some(e.pose);
+                        if keep_clouds {
+                            kept = Some(BudCloud {
+                                points: estimator.used_cloud().to_vec(),
+                                vertices: e.vertices.to_vec(),
+                            });
+                        }
+                    }
+                    Err(e) => record.no_pose = Some(format!("no pose: {e}")),
+                }
+                record.times_ms.pose = t1.elapsed().as_secs_f64() * 1e3;
+            }
+        }
+        let result = BudResult {
+            index: ctx.index,
+            id,
+            record,
+            cloud: kept,
+            pose,
+        };
+        if sink.send(ToSink::Bud(Box::new(result))).is_err() {
+            return;
+        }
+    }
+}
+
+/// A camera-frame pose as a record.
+fn pose_record(pose: &Pose, picking: &nalgebra::Vector3<f64>) -> PoseRecord {
+    let q = pose.quaternion();
+    let m = pose.rotation.matrix();
+    PoseRecord {
+        origin: pose.origin.into(),
+        quaternion: [q.w, q.i, q.j, q.k],
+        rotation: [0, 1, 2].map(|r| [m[(r, 0)], m[(r, 1)], m[(r, 2)]]),
+        picking_point: (*picking).into(),
+    }
+}
+
+/// A pose record moved into the base frame.
+fn to_base(p: &PoseRecord, t: &crate::config::Transform) -> PoseRecord {
+    let r = t.matrix();
+    let rot = nalgebra::Rotation3::from_matrix_unchecked(
+        r * nalgebra::Matrix3::from_fn(|i, j| p.rotation[i][j]),
+    );
+    let pose = Pose {
+        origin: t.apply(&p.origin.into()),
+        rotation: rot,
+    };
+    pose_record(&pose, &t.apply(&p.picking_point.into()))
+}
+
+/// A frame waiting for its buds.
+struct Pending {
+    header: Header,
+    buds: Vec<Option<BudResult>>,
+    left: usize,
+}
+
+/// Assembles frames from their header and buds, counts, and hands complete frames to the
+/// sinks (in input order under the lossless policy, as they complete under live).
+fn sink_stage(
+    results: Receiver<ToSink>,
+    mut sinks: Vec<Box<dyn Sink>>,
+    names: &[String],
+    config: &Config,
+    policy: Policy,
+    stop: &AtomicBool,
+) -> Tally {
+    let mut t = Tally::default();
+    let mut pending: HashMap<u64, Pending> = HashMap::new();
+    let mut ready: BTreeMap<u64, FrameOutput> = BTreeMap::new();
+    let mut next = 0u64;
+    let b = config.budget;
+    for msg in results {
+        let index = match msg {
+            ToSink::Header(h) => {
+                let n = h.detections.len();
+                let index = h.record.index;
+                pending.insert(
+                    index,
+                    Pending {
+                        header: *h,
+                        buds: (0..n).map(|_| None).collect(),
+                        left: n,
+                    },
+                );
+                index
+            }
+            ToSink::Bud(r) => {
+                let index = r.index;
+                if let Some(p) = pending.get_mut(&index) {
+                    let id = r.id;
+                    p.buds[id] = Some(*r);
+                    p.left -= 1;
+                }
+                index
+            }
+        };
+        if pending.get(&index).is_some_and(|p| p.left == 0) {
+            let p = pending.remove(&index).expect("present");
+            let out = assemble(p, names, config, &mut t);
+            if out.record.times_ms.detect > b.detect_ms {
+                t.misses.detect += 1;
+            }
+            if out.record.times_ms.latency > b.total_ms {
+                t.misses.total += 1;
+            }
+            match policy {
+                Policy::Live => emit(&mut sinks, &out, &mut t, stop),
+                Policy::Lossless => {
+                    ready.insert(index, out);
+                    while let Some(out) = ready.remove(&next) {
+                        emit(&mut sinks, &out, &mut t, stop);
+                        next += 1;
+                    }
+                }
+            }
+        }
+    }
+    // Anything still held (a gap cannot happen without drops, but never lose a frame).
+    for out in std::mem::take(&mut ready).into_values() {
+        emit(&mut sinks, &out, &mut t, stop);
+    }
+    for s in &mut sinks {
+        if let Err(e) = s.flush() {
+            t.sink_error.get_or_insert(e.to_string());
+        }
+    }
+    t
+}
+
+/// Builds the frame's output and counts it.
+fn assemble(p: Pending, names: &[String], config: &Config, t: &mut Tally) -> FrameOutput {
+    let Pending { header, buds, .. } = p;
+    let mut record = header.record;
+    let (mut clouds, mut camera_poses) = (Vec::new(), Vec::new());
+    for r in buds.into_iter().flatten() {
+        let mut rec = r.record;
+        rec.class = names
+            .get(rec.class_id as usize)
+            .cloned()
+            .unwrap_or_else(|| format!("class{}", rec.class_id));
+        t.extract.record(rec.times_ms.extract);
+        if rec
+            .no_pose
+            .as_deref()
+            .is_none_or(|w| !w.starts_with("no cloud"))
+        {
+            t.pose.record(rec.times_ms.pose);
+        }
+        if rec.times_ms.extract > config.budget.extract_ms {
+            t.misses.extract += 1;
+        }
+        if rec.times_ms.pose > config.budget.pose_ms {
+            t.misses.pose += 1;
+        }
+        if let (Some(pose), Some(tf)) = (&rec.pose, &config.output.camera_to_base) {
+            rec.pose = Some(to_base(pose, tf));
+        }
+        t.buds += 1;
+        t.poses += u64::from(rec.pose.is_some());
+        t.truncated += u64::from(rec.truncated);
+        record.buds.push(rec);
+        clouds.push(r.cloud);
+        camera_poses.push(r.pose);
+    }
+    record.times_ms.latency = header.at.elapsed().as_secs_f64() * 1e3;
+    t.processed += 1;
+    t.frame_errors += u64::from(record.error.is_some());
+    t.queue.record(record.times_ms.queue);
+    t.detect.record(record.times_ms.detect);
+    t.latency.record(record.times_ms.latency);
+    FrameOutput {
+        record,
+        color: header.color,
+        camera: header.camera,
+        clouds,
+        camera_poses,
+    }
+}
+
+/// Hands a frame to every sink; a failing sink stops the run (the source stops; frames in
+/// flight still reach the other sinks).
+fn emit(sinks: &mut [Box<dyn Sink>], out: &FrameOutput, t: &mut Tally, stop: &AtomicBool) {
+    for s in sinks.iter_mut() {
+        if let Err(e) = s.emit(out) {
+            warn!(error = %e, "sink failed; stopping");
+            t.sink_error.get_or_insert(e.to_string());
+            stop.store(true, Ordering::Relaxed);
+        }
+    }
+}

@@ -1,0 +1,106 @@
+//! A recording played several times in a row (long replays from a short recording, for
+//! soak tests and steady-state memory measurements).
+
+use std::path::PathBuf;
+
+use super::frame::{FrameSource, RgbdFrame, SourceError, StreamInfo, open};
+
+/// Plays the recording at `path` `times` times (0: forever). Frames keep their `seq` within
+/// a pass; timestamps continue across passes (each pass starts one frame interval after the
+/// last frame of the one before), so `--realtime` pacing stays smooth.
+pub struct Repeat {
+    path: PathBuf,
+    times: u64,
+    pass: u64,
+    current: Box<dyn FrameSource>,
+    info: StreamInfo,
+    offset_ms: f64,
+    first_ms: Option<f64>,
+    last_ms: f64,
+    step_ms: f64,
+}
+
+impl Repeat {
+    /// Opens the first pass.
+    pub fn open(path: impl Into<PathBuf>, times: u64) -> Result<Self, SourceError> {
+        let path = path.into();
+        let current = open(&path)?;
+        let info = current.info().clone();
+        Ok(Self {
+            path,
+            times,
+            pass: 0,
+            current,
+            info,
+            offset_ms: 0.0,
+            first_ms: None,
+            last_ms: 0.0,
+            step_ms: 0.0,
+        })
+    }
+}
+
+impl FrameSource for Repeat {
+    fn info(&self) -> &StreamInfo {
+        &self.info
+    }
+
+    fn next_frame(&mut self) -> Option<Result<RgbdFrame, SourceError>> {
+        loop {
+            match self.current.next_frame() {
+                Some(Ok(mut f)) => {
+                    let ts = f.depth_timestamp_ms;
+                    let first = *self.first_ms.get_or_insert(ts);
+                    if self.pass == 0 {
+                        if ts > self.last_ms && self.last_ms > first {
+                            self.step_ms = ts - self.last_ms;
+                        } else if self.step_ms == 0.0 && ts > first {
+                            self.step_ms = ts - first;
+                        }
+                        self.last_ms = ts;
+                    }
+                    f.depth_timestamp_ms += self.offset_ms;
+                    if let Some(c) = f.color_timestamp_ms.as_mut() {
+                        *c += self.offset_ms;
+                    }
+                    return Some(Ok(f));
+                }
+                Some(Err(e)) => return Some(Err(e)),
+                None => {
+                    self.pass += 1;
+                    if self.times != 0 && self.pass >= self.times {
+                        return None;
+                    }
+                    let span = self.last_ms - self.first_ms.unwrap_or(0.0) + self.step_ms;
+                    self.offset_ms += span.max(1.0);
+                    match open(&self.path) {
+                        Ok(s) => self.current = s,
+                        Err(e) => return Some(Err(e)),
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plays_the_sample_twice_with_increasing_timestamps() {
+        let sample = concat!(env!("CARGO_MANIFEST_DIR"), "/samples/field");
+        let mut r = Repeat::open(sample, 2).unwrap();
+        let mut ts = Vec::new();
+        let mut seqs = Vec::new();
+        while let Some(f) = r.next_frame() {
+            let f = f.unwrap();
+            ts.push(f.depth_timestamp_ms);
+            seqs.push(f.seq);
+        }
+        assert_eq!(seqs, [0, 1, 2, 3, 0, 1, 2, 3]);
+        assert!(ts.windows(2).all(|w| w[1] > w[0]), "{ts:?}");
+        let step = ts[1] - ts[0];
+        assert!((ts[4] - ts[3] - step).abs() < 1e-6, "{ts:?}");
+    }
+}

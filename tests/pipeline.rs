@@ -1,0 +1,317 @@
+//! The service's pipeline: every frame accounted for, bounded latency under the live policy,
+//! deterministic lossless replays, and a graceful stop on SIGTERM.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use teabud::config::{Config, Policy};
+use teabud::detect::Detections;
+use teabud::eval::{SceneTruth, TruthDetect};
+use teabud::pipeline::{Detect, RunOptions, run};
+use teabud::sink::{FrameOutput, Sink, SinkError};
+use teabud::source::{FrameSource, RgbdFrame, SourceError, StreamInfo};
+
+fn sample() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field")
+}
+
+/// The sample's frames played `n` times over, `step_ms` apart.
+struct Frames {
+    info: StreamInfo,
+    frames: Vec<RgbdFrame>,
+    left: usize,
+    next: usize,
+    step_ms: f64,
+}
+
+impl Frames {
+    fn new(n: usize, step_ms: f64) -> Self {
+        let mut src = teabud::source::open(sample()).unwrap();
+        let info = src.info().clone();
+        let mut frames = Vec::new();
+        while let Some(f) = src.next_frame() {
+            frames.push(f.unwrap());
+        }
+        Self {
+            info,
+            frames,
+            left: n,
+            next: 0,
+            step_ms,
+        }
+    }
+}
+
+impl FrameSource for Frames {
+    fn info(&self) -> &StreamInfo {
+        &self.info
+    }
+
+    fn next_frame(&mut self) -> Option<Result<RgbdFrame, SourceError>> {
+        if self.left == 0 {
+            return None;
+        }
+        self.left -= 1;
+        let mut f = self.frames[self.next % self.frames.len()].clone();
+        f.depth_timestamp_ms = self.next as f64 * self.step_ms;
+        self.next += 1;
+        Some(Ok(f))
+    }
+}
+
+/// The true boxes, slowed down by `delay` per frame.
+struct Slow {
+    inner: TruthDetect,
+    delay: Duration,
+}
+
+impl Detect for Slow {
+    fn names(&self) -> &[String] {
+        self.inner.names()
+    }
+
+    fn detect(&mut self, frame: &RgbdFrame, out: &mut Detections) -> Result<(), String> {
+        std::thread::sleep(self.delay);
+        self.inner.detect(frame, out)
+    }
+}
+
+fn truth() -> SceneTruth {
+    SceneTruth::load(&sample().join("gt.json")).unwrap()
+}
+
+#[derive(Clone, Default)]
+struct Collect(Arc<Mutex<Vec<FrameOutput>>>);
+
+impl Sink for Collect {
+    fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
+        self.0.lock().unwrap().push(frame.clone());
+        Ok(())
+    }
+}
+
+fn slow(ms: u64) -> Box<dyn Detect> {
+    Box::new(Slow {
+        inner: TruthDetect::new(&truth(), 0.3),
+        delay: Duration::from_millis(ms),
+    })
+}
+
+#[test]
+fn lossless_processes_every_frame_in_order() {
+    let out = Collect::default();
+    let options = RunOptions {
+        policy: Some(Policy::Lossless),
+        ..Default::default()
+    };
+    let s = run(
+        Box::new(Frames::new(12, 33.0)),
+        slow(0),
+        &Config::default(),
+        &options,
+        vec![Box::new(out.clone())],
+        &AtomicBool::new(false),
+    );
+    assert_eq!((s.captured, s.processed, s.dropped), (12, 12, 0));
+    let frames = out.0.lock().unwrap();
+    let index: Vec<u64> = frames.iter().map(|f| f.record.index).collect();
+    assert_eq!(index, (0..12).collect::<Vec<_>>());
+    // Every true box of the sample is a bud of its frame, with a pose or a reason.
+    let t = truth();
+    for f in frames.iter() {
+        let want = t.frames[f.record.seq as usize]
+            .buds
+            .iter()
+            .filter(|b| b.visible >= 0.3)
+            .count();
+        assert_eq!(f.record.buds.len(), want);
+        assert!(
+            f.record
+                .buds
+                .iter()
+                .all(|b| b.pose.is_some() != b.no_pose.is_some())
+        );
+    }
+    assert_eq!(
+        s.buds,
+        frames
+            .iter()
+            .map(|f| f.record.buds.len() as u64)
+            .sum::<u64>()
+    );
+}
+
+#[test]
+fn a_slow_detector_under_the_live_policy_drops_frames_and_keeps_latency_bounded() {
+    // Frames every 5 ms, a detector taking 40 ms: lossless would fall ever further behind
+    // (the 60th frame would wait about 2 s); live drops what it cannot process.
+    let mut config = Config::default();
+    config.pipeline.queue = 1;
+    let options = RunOptions {
+        policy: Some(Policy::Live),
+        realtime: true,
+        ..Default::default()
+    };
+    let s = run(
+        Box::new(Frames::new(60, 5.0)),
+        slow(40),
+        &config,
+        &options,
+        vec![Box::new(Collect::default())],
+        &AtomicBool::new(false),
+    );
+    assert_eq!(s.captured, 60);
+    assert_eq!(s.captured, s.processed + s.dropped);
+    assert!(s.dropped > 20, "{s:?}");
+    // Bounded: a frame waits for at most one frame in the detector and its own detection,
+    // plus its buds; a generous bound (the lossless backlog would be ~2000 ms).
+    assert!(
+        s.stages.queue.max < 400.0,
+        "queue max {} ms",
+        s.stages.queue.max
+    );
+    assert!(
+        s.stages.latency.max < 1000.0,
+        "latency max {} ms",
+        s.stages.latency.max
+    );
+}
+
+#[test]
+fn a_stop_request_finishes_the_frames_in_flight() {
+    let stop = Arc::new(AtomicBool::new(false));
+    let out = Collect::default();
+    let flag = Arc::clone(&stop);
+    let stopper = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(300));
+        flag.store(true, std::sync::atomic::Ordering::Relaxed);
+    });
+    let options = RunOptions {
+        policy: Some(Policy::Live),
+        realtime: true,
+        ..Default::default()
+    };
+    let s = run(
+        Box::new(Frames::new(100_000, 20.0)),
+        slow(10),
+        &Config::default(),
+        &options,
+        vec![Box::new(out.clone())],
+        &stop,
+    );
+    stopper.join().unwrap();
+    assert!(s.stopped);
+    assert!(s.captured < 100_000 && s.captured > 0);
+    assert_eq!(s.captured, s.processed + s.dropped);
+    assert_eq!(out.0.lock().unwrap().len() as u64, s.processed);
+}
+
+fn teabud() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_teabud"))
+}
+
+/// The records with every timing field removed.
+fn without_timing(path: &Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(path).unwrap();
+    text.lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("times_ms");
+            for b in v["buds"].as_array_mut().unwrap() {
+                b.as_object_mut().unwrap().remove("times_ms");
+            }
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn lossless_replays_are_identical_apart_from_timing() {
+    let dir = tempfile::tempdir().unwrap();
+    // A pose budget no search reaches here, so no result depends on the machine's speed.
+    let config = dir.path().join("teabud.toml");
+    std::fs::write(&config, "[budget]\npose_ms = 5000.0\ntotal_ms = 60000.0\n").unwrap();
+    let mut runs = Vec::new();
+    for k in 0..2 {
+        let out = dir.path().join(format!("run{k}.jsonl"));
+        let o = teabud()
+            .args([
+                "replay",
+                sample().to_str().unwrap(),
+                "--detector",
+                "truth",
+                "--quiet",
+            ])
+            .args(["--config", config.to_str().unwrap()])
+            .args(["--output", &format!("jsonl:{}", out.display())])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("4 captured, 4 processed, 0 dropped"), "{err}");
+        runs.push(without_timing(&out));
+    }
+    assert_eq!(runs[0].len(), 4);
+    assert!(runs[0].iter().any(|f| f["buds"][0]["pose"].is_object()));
+    assert_eq!(runs[0], runs[1]);
+}
+
+#[test]
+fn sigterm_mid_run_loses_no_pose_already_computed() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("poses.jsonl");
+    let summary = dir.path().join("summary.json");
+    let mut child = teabud()
+        .args([
+            "replay",
+            sample().to_str().unwrap(),
+            "--detector",
+            "truth",
+            "--quiet",
+        ])
+        .args(["--loop", "0", "--realtime"])
+        .args(["--output", &format!("jsonl:{}", out.display())])
+        .args(["--summary-json", summary.to_str().unwrap()])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait for a few frames, then SIGTERM.
+    for _ in 0..300 {
+        let lines = std::fs::read_to_string(&out).map_or(0, |t| t.lines().count());
+        if lines >= 3 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let kill = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status:?}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let records = without_timing(&out);
+    assert!(s["stopped"].as_bool().unwrap());
+    assert_eq!(s["processed"].as_u64().unwrap(), records.len() as u64);
+    assert_eq!(
+        s["captured"].as_u64().unwrap(),
+        s["processed"].as_u64().unwrap() + s["dropped"].as_u64().unwrap()
+    );
+    let poses: u64 = records
+        .iter()
+        .map(|r| {
+            r["buds"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter(|b| b["pose"].is_object())
+                .count() as u64
+        })
+        .sum();
+    assert_eq!(s["poses"].as_u64().unwrap(), poses);
+}
