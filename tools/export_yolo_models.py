@@ -6,8 +6,10 @@ PyTorch and the `ultralytics` and `yolov5` packages, which stay out of CI).
          architectures at width multiple 1/16, one class `bl1`, 160 x 160 input, random
          (seeded) weights: small enough to commit, both output layouts, for the tract vs
          onnxruntime cross-check in CI.
-  bench  OUT/yolov5n_{320,640}.onnx, yolov8n_{320,640}.onnx and the paper-size model for
-         the benchmark (not committed).
+  bench  OUT/yolov5n_{320,640}.onnx, yolov8n_{320,640}.onnx, and the paper's improved
+         YOLOv5 at its published size (models/yolov5l-cam-bifpn-ghost.yaml) and at the n edge
+         size, paper_{320,640}.onnx, yolov5n-cbg_{320,640}.onnx, random weights, one
+         class, for tools/bench_detect.py (not committed).
 
 usage: python3 tools/export_yolo_models.py tiny
        python3 tools/export_yolo_models.py bench OUT_DIR
@@ -45,7 +47,7 @@ def export_v8(cfg_name, scale, nc, names, imgsz, out):
     base = pathlib.Path(ultralytics.__file__).parent / "cfg" / "models" / "v8" / "yolov8.yaml"
     cfg = yaml.safe_load(base.read_text())
     cfg["nc"] = nc
-    cfg["scales"] = {"t": scale}
+    cfg["scales"] = {cfg_name[-1]: scale}  # ultralytics takes the scale from the file name
     with tempfile.TemporaryDirectory() as tmp:
         y = pathlib.Path(tmp) / f"{cfg_name}.yaml"
         y.write_text(yaml.safe_dump(cfg))
@@ -72,6 +74,22 @@ def export_v5(cfg_name, depth, width, nc, names, imgsz, out):
     add_names(out, names)
 
 
+def export_cfg(cfg_path, nc, names, imgsz, out):
+    sys.path.insert(0, str(ROOT / "models"))
+    import teabud_modules
+    teabud_modules.register()
+    from yolov5.models.yolo import Model
+    cfg = yaml.safe_load(pathlib.Path(cfg_path).read_text())
+    cfg["nc"] = nc
+    torch.manual_seed(0)
+    model = Model(cfg).eval().fuse()
+    model.model[-1].export = True
+    x = torch.zeros(1, 3, imgsz, imgsz)
+    torch.onnx.export(model, x, out, opset_version=12, input_names=["images"], output_names=["output0"],
+                      dynamo=False)
+    add_names(out, names)
+
+
 def main():
     what = sys.argv[1] if len(sys.argv) > 1 else "tiny"
     if what == "tiny":
@@ -84,6 +102,8 @@ def main():
         for s in (320, 640):
             export_v8("yolov8n", [0.33, 0.25, 1024], 1, ["bl1"], s, str(out / f"yolov8n_{s}.onnx"))
             export_v5("yolov5n", 0.33, 0.25, 1, ["bl1"], s, str(out / f"yolov5n_{s}.onnx"))
+            export_cfg(ROOT / "models" / "yolov5l-cam-bifpn-ghost.yaml", 1, ["bl1"], s, str(out / f"paper_{s}.onnx"))
+            export_cfg(ROOT / "models" / "yolov5n-cam-bifpn-ghost.yaml", 1, ["bl1"], s, str(out / f"yolov5n-cbg_{s}.onnx"))
     print("done")
 
 

@@ -30,6 +30,13 @@ pub struct DetectCmd {
     /// Write the image with the boxes drawn here (PNG).
     #[arg(long)]
     annotate: Option<PathBuf>,
+    /// Time this many further runs on the same image and report the median and p90 of the
+    /// inference alone and of the whole detection (letterbox, inference, decoding).
+    #[arg(long, default_value_t = 0)]
+    repeat: usize,
+    /// Threads of one inference (needs a build with `--features multithread`).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
     /// Write the raw model output here (little-endian f32), for cross-checks.
     #[arg(long = "raw-output", hide = true)]
     raw_output: Option<PathBuf>,
@@ -52,6 +59,7 @@ impl DetectCmd {
                 Some(v.map(|x| x as u32))
             }
         };
+        set_threads(self.threads)?;
         let model = Model::load(&self.model, size, None)?;
         let (w, h, rgb) = read_rgb_png(&self.image)?;
         let mut detector = Detector::new(model);
@@ -72,6 +80,27 @@ impl DetectCmd {
         if let Some(p) = &self.raw_input {
             dump(p, detector.input_tensor())?;
         }
+        let timing = (self.repeat > 0).then(|| {
+            let input = detector.input_tensor().to_vec();
+            let mut out = Vec::new();
+            let (mut infer, mut full) = (Vec::new(), Vec::new());
+            let mut scratch = Detections::new();
+            for _ in 0..self.repeat {
+                let t = std::time::Instant::now();
+                let _ = detector.model().run(&input, &mut out);
+                infer.push(t.elapsed().as_secs_f64() * 1e3);
+                let t = std::time::Instant::now();
+                let _ = detector.detect(&rgb, [w, h], &params, &mut scratch);
+                full.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            let q = |v: &[f64], p| teabud::eval::percentile(v, p);
+            serde_json::json!({"runs": self.repeat, "threads": self.threads,
+                "inference_ms_median": q(&infer, 0.5), "inference_ms_p90": q(&infer, 0.9),
+                "detect_ms_median": q(&full, 0.5), "detect_ms_p90": q(&full, 0.9)})
+        });
+        if let Some(t) = &timing {
+            eprintln!("timing: {t}");
+        }
         let names = detector.model().names();
         let name = |c: u32| {
             names
@@ -91,7 +120,11 @@ impl DetectCmd {
                 .iter()
                 .map(|d| serde_json::json!({"class_id": d.class_id, "class": name(d.class_id), "score": d.score, "box": d.bbox}))
                 .collect();
-            println!("{}", serde_json::json!({ "detections": list }));
+            let mut doc = serde_json::json!({ "detections": list });
+            if let Some(t) = timing {
+                doc["timing"] = t;
+            }
+            println!("{doc}");
         } else {
             let m = detector.model();
             println!(
@@ -117,4 +150,27 @@ impl DetectCmd {
         }
         Ok(ExitCode::SUCCESS)
     }
+}
+
+/// Sets tract's matrix-multiplication executor to `n` threads.
+#[cfg(feature = "multithread")]
+fn set_threads(n: usize) -> anyhow::Result<()> {
+    use tract_linalg::multithread::{Executor, set_default_executor};
+    match n {
+        0 => anyhow::bail!("--threads 0: at least one thread"),
+        1 => set_default_executor(Executor::SingleThread),
+        n => set_default_executor(Executor::multithread(n)),
+    }
+    Ok(())
+}
+
+/// Without the `multithread` feature tract runs on the calling thread only.
+#[cfg(not(feature = "multithread"))]
+fn set_threads(n: usize) -> anyhow::Result<()> {
+    if n != 1 {
+        anyhow::bail!(
+            "--threads {n}: this build runs tract on one thread; rebuild with `--features multithread`"
+        );
+    }
+    Ok(())
 }

@@ -64,6 +64,10 @@ pub struct ReplayCmd {
     /// the detector is busy are dropped, as on the robot).
     #[arg(long)]
     realtime: bool,
+    /// Like `--realtime`, but paced at this frame rate instead of the recording's timestamps
+    /// (a camera running at that rate).
+    #[arg(long)]
+    fps: Option<f64>,
     /// Write each frame with boxes, pose axes and picking points here (PNG per frame).
     #[arg(long)]
     annotate: Option<PathBuf>,
@@ -192,13 +196,20 @@ impl ReplayCmd {
         if !self.quiet {
             sinks.push(Box::new(Progress::new(total)));
         }
+        if let Some(f) = self.fps
+            && !(f.is_finite() && f > 0.0)
+        {
+            anyhow::bail!("--fps {f} must be a positive number");
+        }
+        let paced = self.realtime || self.fps.is_some();
         let options = RunOptions {
-            policy: Some(if self.realtime {
+            policy: Some(if paced {
                 Policy::Live
             } else {
                 Policy::Lossless
             }),
             realtime: self.realtime,
+            fps: self.fps,
             keep_clouds: self.save_clouds.is_some(),
             max_frames: self.args.max_frames,
             ..Default::default()

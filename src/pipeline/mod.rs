@@ -85,6 +85,9 @@ pub struct RunOptions {
     pub policy: Option<Policy>,
     /// Pace the source at its timestamps (a recording played as if live).
     pub realtime: bool,
+    /// Pace the source at this many frames per second instead of its timestamps (a camera
+    /// at that rate); implies pacing.
+    pub fps: Option<f64>,
     /// Keep each bud's cloud and vertices in the outputs (for `--save-clouds`).
     pub keep_clouds: bool,
     /// World-up in the camera frame per frame `seq` (e.g. from the arm's pose, or a
@@ -235,10 +238,14 @@ fn source_stage(
             }
             Some(Ok(f)) => f,
         };
-        if options.realtime {
+        if options.realtime || options.fps.is_some() {
             let ts = frame.depth_timestamp_ms;
             let (t0, ts0) = *clock.get_or_insert((Instant::now(), ts));
-            let due = t0 + Duration::from_secs_f64(((ts - ts0) / 1e3).max(0.0));
+            let after_s = match options.fps {
+                Some(fps) => captured as f64 / fps,
+                None => (ts - ts0) / 1e3,
+            };
+            let due = t0 + Duration::from_secs_f64(after_s.max(0.0));
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
