@@ -396,6 +396,19 @@ pub struct SceneTruthBud {
     pub vertices: [Point; 4],
 }
 
+/// Boxes narrower or lower than this (pixels) are not labelled in `teabud synth dataset`
+/// and not counted when a replay is scored.
+pub const MIN_LABEL_BOX_PX: f32 = 4.0;
+
+impl SceneTruthBud {
+    /// Whether the bud counts as a labelled bud: visible at least `min_visible` and a box of
+    /// at least [`MIN_LABEL_BOX_PX`] each way (the YOLO dataset's rule).
+    pub fn labelled(&self, min_visible: f64) -> bool {
+        let [x1, y1, x2, y2] = self.bbox;
+        self.visible >= min_visible && x2 - x1 >= MIN_LABEL_BOX_PX && y2 - y1 >= MIN_LABEL_BOX_PX
+    }
+}
+
 impl SceneTruth {
     /// Reads `gt.json`, naming the file in errors.
     pub fn load(path: &std::path::Path) -> Result<Self, String> {
@@ -435,8 +448,9 @@ pub struct ReplayScore {
 pub type ScoredDetection = ([f32; 4], f32, Option<Pose>);
 
 /// Scores frames' detections and camera-frame poses against the truth. `frames` holds per
-/// frame its `seq` and its detections; true buds less visible than
-/// `min_visible` are neither counted nor matched (a detection of one is not a false positive).
+/// frame its `seq` and its detections; true buds that are not labelled
+/// ([`SceneTruthBud::labelled`]) are not counted, and a detection matching one is not a
+/// false positive either.
 pub fn score_replay(
     truth: &SceneTruth,
     frames: &[(u64, Vec<ScoredDetection>)],
@@ -452,7 +466,7 @@ pub fn score_replay(
         let Some(t) = by_seq.get(seq) else { continue };
         scored += 1;
         let mut taken = vec![false; t.buds.len()];
-        let counted = |b: &SceneTruthBud| b.visible >= min_visible;
+        let counted = |b: &SceneTruthBud| b.labelled(min_visible);
         truth_buds += t.buds.iter().filter(|b| counted(b)).count();
         let mut order: Vec<usize> = (0..dets.len()).collect();
         order.sort_by(|&a, &b| dets[b].1.total_cmp(&dets[a].1));
@@ -513,7 +527,7 @@ pub struct TruthDetect {
 }
 
 impl TruthDetect {
-    /// The true boxes of buds visible at least `min_visible`.
+    /// The true boxes of the labelled buds ([`SceneTruthBud::labelled`]).
     pub fn new(truth: &SceneTruth, min_visible: f64) -> Self {
         let boxes = truth
             .frames
@@ -522,7 +536,7 @@ impl TruthDetect {
                 let b = f
                     .buds
                     .iter()
-                    .filter(|b| b.visible >= min_visible)
+                    .filter(|b| b.labelled(min_visible))
                     .map(|b| (b.class, b.bbox))
                     .collect();
                 (f.seq, b)

@@ -125,7 +125,7 @@ fn lossless_processes_every_frame_in_order() {
         let want = t.frames[f.record.seq as usize]
             .buds
             .iter()
-            .filter(|b| b.visible >= 0.3)
+            .filter(|b| b.labelled(0.3))
             .count();
         assert_eq!(f.record.buds.len(), want);
         assert!(

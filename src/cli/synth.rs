@@ -215,7 +215,9 @@ impl DatasetCmd {
                 let mut label = String::new();
                 for b in f.buds.iter().filter(|b| b.visible >= self.min_visible) {
                     let [x1, y1, x2, y2] = b.bbox;
-                    if x2 - x1 < 4.0 || y2 - y1 < 4.0 {
+                    if x2 - x1 < teabud::eval::MIN_LABEL_BOX_PX
+                        || y2 - y1 < teabud::eval::MIN_LABEL_BOX_PX
+                    {
                         continue;
                     }
                     label += &format!(

@@ -9,8 +9,10 @@
 //! [`loss`] is the plain, full recompute: the reference, and what `teabud loss` reports.
 //! [`LossEvaluator`] is the search's fast path: when only vertex `q` moves it caches, per
 //! point, the nearest of the elements that do not move, so one candidate costs two distances
-//! per point (for q >= 1) instead of 2n + 1. Both take the same decisions in the same order,
-//! so they give bit-identical totals (tested).
+//! per point (for q >= 1) instead of 2n + 1; and it skips the points no candidate near v_q
+//! can take from their owner (summed once per query vertex, [`LossEvaluator::bound`]). Both
+//! take the same decisions; without the bound the totals are bit-identical, with it equal up
+//! to the order of the f64 sums (tested).
 
 use crate::cloud::Point;
 
@@ -105,6 +107,20 @@ impl Edge {
             e,
             inv_len2: if len2 > 0.0 { 1.0 / len2 } else { 0.0 },
         }
+    }
+
+    /// Squared distance to the segment (the foot clamped to its ends).
+    #[inline]
+    fn dist2_segment(&self, p: &Point) -> f32 {
+        let w = [p[0] - self.a[0], p[1] - self.a[1], p[2] - self.a[2]];
+        let t = ((w[0] * self.e[0] + w[1] * self.e[1] + w[2] * self.e[2]) * self.inv_len2)
+            .clamp(0.0, 1.0);
+        let q = [
+            w[0] - t * self.e[0],
+            w[1] - t * self.e[1],
+            w[2] - t * self.e[2],
+        ];
+        q[0] * q[0] + q[1] * q[1] + q[2] * q[2]
     }
 
     /// Squared distance to the segment when the foot is strictly inside it, else infinity.
@@ -316,7 +332,15 @@ pub struct LossEvaluator {
     /// Per point: squared distance and index of the nearest edge that does not move.
     other_e: Vec<(f32, u8)>,
     fixed: heapless::Vec<Point, MAX_VERTICES>,
+    /// Sums of the points no candidate can take from their owner ([`LossEvaluator::bound`]).
+    base: [Acc; 2 * MAX_VERTICES],
+    /// The other points: the ones `eval` visits.
+    affected: Vec<u32>,
 }
+
+/// Slack of the bound test, metres: far above f32 rounding of the distances (~1e-8 m) and
+/// the tie tolerance, far below the point spacing.
+const BOUND_MARGIN: f32 = 1e-5;
 
 impl LossEvaluator {
     /// An evaluator with empty buffers.
@@ -363,6 +387,48 @@ impl LossEvaluator {
             self.other_v.push((dv2, iv));
             self.other_e.push((de2, je));
         }
+        self.base = [Acc::default(); 2 * MAX_VERTICES];
+        self.affected.clear();
+        self.affected.extend(0..points.len() as u32);
+    }
+
+    /// Restricts the following `eval`s to candidates within `radius` of the current v_q
+    /// (the search's k nearest points). A candidate vertex is then at least `|p - v_q| -
+    /// radius` from a point p, and a moved edge at least its old segment's distance less
+    /// `radius` (the segments share one end and their other ends are `radius` apart, so they
+    /// are within `radius` of each other). A point whose owner among the elements that stay
+    /// put is nearer than that, by a margin, keeps its owner for every such candidate: its
+    /// distance is summed here once, and `eval` visits only the others. Per-point values are
+    /// those of the full loss; only the order of the f64 sums differs (~1e-16 relative).
+    pub fn bound(&mut self, points: &[Point], radius: f32) {
+        let (q, n) = (self.q, self.n);
+        let vq = self.fixed[q];
+        let moving: heapless::Vec<Edge, MAX_VERTICES> = if q == 0 {
+            (0..n).map(|j| Edge::new(&vq, &self.fixed[j + 1])).collect()
+        } else {
+            core::iter::once(Edge::new(&self.fixed[0], &vq)).collect()
+        };
+        self.base = [Acc::default(); 2 * MAX_VERTICES];
+        self.affected.clear();
+        for (i, p) in points.iter().enumerate() {
+            let (dv2, iv) = self.other_v[i];
+            let (de2, je) = self.other_e[i];
+            let owner = if edge_wins(dv2, de2) { de2 } else { dv2 };
+            let mut near2 = d2(p, &vq);
+            for e in &moving {
+                near2 = near2.min(e.dist2_segment(p));
+            }
+            if near2.sqrt() - radius > owner.sqrt() + TIE_TOLERANCE + BOUND_MARGIN {
+                assign(&mut self.base, n, dv2, iv as usize, de2, je as usize);
+            } else {
+                self.affected.push(i as u32);
+            }
+        }
+    }
+
+    /// Points `eval` visits (all after `prepare`, fewer after `bound`).
+    pub fn affected(&self) -> usize {
+        self.affected.len()
     }
 
     /// The total loss with v_q moved to `cand` (the prepared `q` and vertex set).
@@ -370,11 +436,12 @@ impl LossEvaluator {
         let (q, n) = (self.q, self.n);
         let mut verts = self.fixed.clone();
         verts[q] = cand;
-        let mut accs = [Acc::default(); 2 * MAX_VERTICES];
+        let mut accs = self.base;
         if q == 0 {
             let edges: heapless::Vec<Edge, MAX_VERTICES> =
                 (0..n).map(|j| Edge::new(&cand, &verts[j + 1])).collect();
-            for (i, p) in points.iter().enumerate() {
+            for &i in &self.affected {
+                let (i, p) = (i as usize, &points[i as usize]);
                 let (mut dv2, mut iv) = self.other_v[i];
                 let d = d2(p, &cand);
                 // v0 has the lowest index, so it wins exact ties.
@@ -393,7 +460,8 @@ impl LossEvaluator {
         } else {
             let edge = Edge::new(&verts[0], &cand);
             let jq = q - 1;
-            for (i, p) in points.iter().enumerate() {
+            for &i in &self.affected {
+                let (i, p) = (i as usize, &points[i as usize]);
                 let (mut dv2, mut iv) = self.other_v[i];
                 let d = d2(p, &cand);
                 if d < dv2 || (d == dv2 && q < iv as usize) {
@@ -541,6 +609,27 @@ mod tests {
                     let full = loss(&pts, &vs).unwrap().total;
                     let fast = ev.eval(&pts, pts[c]);
                     assert_eq!(full.to_bits(), fast.to_bits(), "n={n} q={q} c={c}");
+                }
+                // Bounded to the 8 nearest candidates: the same values up to the order of the
+                // sums, and fewer points visited.
+                let mut near: Vec<usize> = (0..pts.len()).collect();
+                near.sort_by(|&a, &b| d2(&pts[a], &verts[q]).total_cmp(&d2(&pts[b], &verts[q])));
+                let cands = &near[1..9];
+                let radius = d2(&pts[cands[7]], &verts[q]).sqrt();
+                ev.bound(&pts, radius);
+                assert!(
+                    q == 0 || ev.affected() < pts.len(),
+                    "n={n} q={q}: nothing bounded"
+                );
+                for &c in cands {
+                    let mut vs = verts.clone();
+                    vs[q] = pts[c];
+                    let full = loss(&pts, &vs).unwrap().total;
+                    let fast = ev.eval(&pts, pts[c]);
+                    assert!(
+                        (full - fast).abs() <= 1e-12 * full.abs(),
+                        "n={n} q={q} c={c}: {full} vs {fast}"
+                    );
                 }
                 verts[q] = pts[(q * 91 + 13) % pts.len()];
             }

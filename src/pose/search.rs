@@ -99,6 +99,9 @@ impl Searcher {
                     continue;
                 }
                 self.eval.prepare(points, &self.verts, q);
+                // The candidates lie within the farthest neighbour's distance of v_q.
+                let radius = self.neighbours.last().map_or(0.0, |n| n.0.sqrt());
+                self.eval.bound(points, radius);
                 for c in 0..self.neighbours.len() {
                     if iterations_used + iterations >= limits.max_iterations {
                         break 'outer Stop::Iterations;
@@ -119,6 +122,9 @@ impl Searcher {
                 break Stop::Converged;
             }
         };
+        // The bounded evaluator's sums may differ from the full loss in the last bits; report
+        // the loss of the set exactly as `teabud loss` computes it.
+        let best = loss(points, &self.verts).map_or(best, |l| l.total);
         SearchOutcome {
             vertices: idx,
             loss: best,
