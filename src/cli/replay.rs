@@ -238,9 +238,52 @@ impl RunCmd {
         };
         tracing::info!(recording = %src.recording.display(), "teabud run: live service on a recording (the camera source is not built yet)");
         let stop = stop_on_signals()?;
+        // Under systemd (Type=notify): ready once the model is loaded and the source open;
+        // the watchdog is fed by frames reaching the sinks, so a stalled pipeline is restarted.
+        if let Some(period) = sd_notify::watchdog_enabled() {
+            sinks.push(Box::new(Watchdog::new(period)));
+        }
+        let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
         let summary =
             teabud::pipeline::run(Box::new(source), detect, &config, &options, sinks, &stop);
+        let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
         finish(&summary, None)
+    }
+}
+
+/// Feeds systemd's watchdog (`WatchdogSec=`) from the sink thread: at most twice per period,
+/// and only while frames come through, with a status line for `systemctl status`.
+struct Watchdog {
+    every: std::time::Duration,
+    last: std::time::Instant,
+    frames: u64,
+    poses: u64,
+}
+
+impl Watchdog {
+    fn new(period: std::time::Duration) -> Self {
+        Self {
+            every: period / 2,
+            last: std::time::Instant::now(),
+            frames: 0,
+            poses: 0,
+        }
+    }
+}
+
+impl Sink for Watchdog {
+    fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
+        self.frames += 1;
+        self.poses += frame.record.buds.iter().filter(|b| b.pose.is_some()).count() as u64;
+        if self.last.elapsed() >= self.every {
+            self.last = std::time::Instant::now();
+            let status = format!("{} frames, {} poses", self.frames, self.poses);
+            let _ = sd_notify::notify(&[
+                sd_notify::NotifyState::Watchdog,
+                sd_notify::NotifyState::Status(&status),
+            ]);
+        }
+        Ok(())
     }
 }
 
