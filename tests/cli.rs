@@ -491,3 +491,61 @@ fn frames_info_and_export_of_the_real_d435_bag() {
         "the frame before the damage is delivered: {out}"
     );
 }
+
+#[test]
+fn config_print_default_is_a_valid_config_and_check_names_bad_keys() {
+    let o = teabud(&["config", "--print-default"]);
+    assert!(o.status.success());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("teabud.toml");
+    std::fs::write(&path, &o.stdout).unwrap();
+    let o = teabud(&["config", "--check", path.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::write(&path, "[pipeline]\nworkrs = 2\n").unwrap();
+    let o = teabud(&["config", "--check", path.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("teabud.toml") && err.contains("workrs"),
+        "{err}"
+    );
+}
+
+#[test]
+fn eval_replay_json_has_the_documented_keys() {
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");
+    let v = json(&teabud(&[
+        "eval-replay",
+        sample.to_str().unwrap(),
+        "--detector",
+        "truth",
+        "--json",
+    ]));
+    // With the true boxes every labelled bud is found.
+    assert_eq!(v["precision"], 1.0);
+    assert_eq!(v["recall"], 1.0);
+    let rate = v["pose_correct_rate"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&rate), "{rate}");
+    assert_eq!(
+        v["summary"]["captured"].as_u64(),
+        v["summary"]["processed"].as_u64()
+    );
+}
+
+#[test]
+fn replay_of_a_missing_recording_or_bad_output_is_a_clear_error() {
+    let o = teabud(&["replay", "/no/such/recording", "--detector", "truth"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/no/such/recording"));
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");
+    let o = teabud(&[
+        "replay",
+        sample.to_str().unwrap(),
+        "--detector",
+        "truth",
+        "--output",
+        "udp:nowhere",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("udp:nowhere"));
+}
