@@ -10,8 +10,9 @@ From scratch: no downloaded weights (``weights=''``), the yolov5 PyPI package's 
 CPU, hyperparameters ``models/hyp.paper.yaml`` (the paper's augmentation where the trainer has a
 knob). Workarounds the packages need today (December 2026):
   * yolov5 7.0.14 imports pkg_resources: ``pip install 'setuptools<81'``;
-  * torch >= 2.6 loads the trainer's own checkpoints only with ``weights_only=False`` (done here
-    for export);
+  * torch >= 2.6 loads the trainer's own checkpoints only with ``weights_only=False``: the
+    trainer's final validation of best.pt fails without ``TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD=1``
+    (set by ``fit``), and ``export`` passes ``weights_only=False``;
   * ``torch.onnx.export`` needs ``dynamo=False`` for YOLO models (the new exporter fails on the
     anchor grid code);
   * the custom modules must be registered before the trainer builds the model (teabud_modules);
@@ -86,6 +87,9 @@ def fit(a):
 
     if not hasattr(np, "trapz"):
         np.trapz = np.trapezoid
+    import os
+
+    os.environ.setdefault("TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD", "1")
     offline_font()
 
     teabud_modules.register()

@@ -274,7 +274,12 @@ impl Watchdog {
 impl Sink for Watchdog {
     fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
         self.frames += 1;
-        self.poses += frame.record.buds.iter().filter(|b| b.pose.is_some()).count() as u64;
+        self.poses += frame
+            .record
+            .buds
+            .iter()
+            .filter(|b| b.pose.is_some())
+            .count() as u64;
         if self.last.elapsed() >= self.every {
             self.last = std::time::Instant::now();
             let status = format!("{} frames, {} poses", self.frames, self.poses);

@@ -181,7 +181,9 @@ pub fn run(
         let source_thread =
             s.spawn(move || source_stage(source, frame_tx, drop_rx, policy, options, stop));
         let detect_sink = sink_tx.clone();
-        s.spawn(move || detect_stage(detect, frame_rx, job_tx, detect_sink, config, options));
+        s.spawn(move || {
+            detect_stage(detect, frame_rx, job_tx, detect_sink, config, options, policy)
+        });
         for _ in 0..workers {
             let (jobs, out) = (job_rx.clone(), sink_tx.clone());
             s.spawn(move || worker_stage(jobs, out, config, options.keep_clouds));
@@ -290,6 +292,7 @@ fn detect_stage(
     sink: Sender<ToSink>,
     config: &Config,
     options: &RunOptions,
+    policy: Policy,
 ) {
     let mut aligner = Aligner::new();
     let mut dets = Detections::new();
@@ -355,7 +358,13 @@ fn detect_stage(
             depth_scale: frame.depth_scale,
             camera,
             up: options.up_by_seq.get(&frame.seq).copied().unwrap_or(up),
-            deadline: at + total,
+            // Live: the budget runs from capture. Lossless: from the start of detection, as
+            // the wait before it is the replay reading ahead, not the camera's latency (so a
+            // replay's poses do not depend on how far ahead it read).
+            deadline: match policy {
+                Policy::Live => at,
+                Policy::Lossless => t0,
+            } + total,
         });
         for (id, det) in dets.iter().enumerate() {
             let job = BudJob {
