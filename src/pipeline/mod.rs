@@ -536,7 +536,13 @@ fn sink_stage(
             if out.record.times_ms.detect > b.detect_ms {
                 t.misses.detect += 1;
             }
-            if out.record.times_ms.latency > b.total_ms {
+            // The frame budget's reference, as the workers' deadline (see detect_stage).
+            let times = out.record.times_ms;
+            let used = match policy {
+                Policy::Live => times.latency,
+                Policy::Lossless => times.latency - times.queue,
+            };
+            if used > b.total_ms {
                 t.misses.total += 1;
             }
             match policy {
