@@ -182,7 +182,15 @@ pub fn run(
             s.spawn(move || source_stage(source, frame_tx, drop_rx, policy, options, stop));
         let detect_sink = sink_tx.clone();
         s.spawn(move || {
-            detect_stage(detect, frame_rx, job_tx, detect_sink, config, options, policy)
+            detect_stage(
+                detect,
+                frame_rx,
+                job_tx,
+                detect_sink,
+                config,
+                options,
+                policy,
+            )
         });
         for _ in 0..workers {
             let (jobs, out) = (job_rx.clone(), sink_tx.clone());
