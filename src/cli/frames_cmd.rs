@@ -149,19 +149,7 @@ impl ExportCmd {
                 }
             };
             if aligning {
-                let mut out = Vec::new();
-                aligner.align(
-                    &frame.depth,
-                    &frame.depth_intrinsics,
-                    frame.depth_scale,
-                    &frame.depth_to_color,
-                    &frame.color_intrinsics,
-                    &mut out,
-                )?;
-                frame.depth = out;
-                frame.depth_intrinsics = frame.color_intrinsics;
-                frame.depth_to_color = Default::default();
-                frame.aligned = true;
+                frame.align_to_color(&mut aligner)?;
             }
             writer.write(&frame)?;
             let preview = depth_preview(&frame.depth);

@@ -125,7 +125,8 @@ struct Header {
     at: Instant,
     color: Option<Arc<ColorImage>>,
     camera: Intrinsics,
-    detections: Vec<Detection>,
+    /// Detections of the frame: the bud results to wait for.
+    buds: usize,
 }
 
 struct BudResult {
@@ -306,27 +307,19 @@ fn detect_stage(
     let mut dets = Detections::new();
     let total = Duration::from_secs_f64(config.budget.total_ms / 1e3);
     let up = config.up();
-    for Captured { index, frame, at } in frames {
+    for Captured {
+        index,
+        mut frame,
+        at,
+    } in frames
+    {
         let _span = info_span!("detect", index, seq = frame.seq).entered();
         let t0 = Instant::now();
         let mut error = detect.detect(&frame, &mut dets).err();
+        if let Err(e) = frame.align_to_color(&mut aligner) {
+            error.get_or_insert(format!("depth alignment: {e}"));
+        }
         let camera = frame.color_intrinsics;
-        let depth = if frame.aligned {
-            frame.depth
-        } else {
-            let mut out = Vec::new();
-            if let Err(e) = aligner.align(
-                &frame.depth,
-                &frame.depth_intrinsics,
-                frame.depth_scale,
-                &frame.depth_to_color,
-                &frame.color_intrinsics,
-                &mut out,
-            ) {
-                error.get_or_insert(format!("depth alignment: {e}"));
-            }
-            out
-        };
         if error.is_some() {
             dets.clear();
         }
@@ -355,14 +348,14 @@ fn detect_stage(
             at,
             color: frame.color,
             camera,
-            detections: dets.to_vec(),
+            buds: dets.len(),
         };
         if sink.send(ToSink::Header(Box::new(header))).is_err() {
             return;
         }
         let ctx = Arc::new(FrameCtx {
             index,
-            depth,
+            depth: frame.depth,
             depth_scale: frame.depth_scale,
             camera,
             up: options.up_by_seq.get(&frame.seq).copied().unwrap_or(up),
@@ -516,7 +509,7 @@ fn sink_stage(
     for msg in results {
         let index = match msg {
             ToSink::Header(h) => {
-                let n = h.detections.len();
+                let n = h.buds;
                 let index = h.record.index;
                 pending.insert(
                     index,

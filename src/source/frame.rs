@@ -43,6 +43,34 @@ pub struct RgbdFrame {
     pub aligned: bool,
 }
 
+impl RgbdFrame {
+    /// Aligns the depth to the colour stream in place, as librealsense's align block does:
+    /// the depth takes the colour camera's geometry, the extrinsics become the identity and
+    /// `aligned` is set. Does nothing to a frame already aligned.
+    pub fn align_to_color(
+        &mut self,
+        aligner: &mut crate::cloud::align::Aligner,
+    ) -> Result<(), crate::cloud::align::AlignError> {
+        if self.aligned {
+            return Ok(());
+        }
+        let mut out = Vec::new();
+        aligner.align(
+            &self.depth,
+            &self.depth_intrinsics,
+            self.depth_scale,
+            &self.depth_to_color,
+            &self.color_intrinsics,
+            &mut out,
+        )?;
+        self.depth = out;
+        self.depth_intrinsics = self.color_intrinsics;
+        self.depth_to_color = Default::default();
+        self.aligned = true;
+        Ok(())
+    }
+}
+
 /// What a source knows about its streams before delivering frames.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct StreamInfo {
