@@ -112,6 +112,14 @@ impl DetectCmd {
             let mut canvas = Canvas::from_bytes(w, h, &rgb);
             for d in &dets {
                 canvas.rect(d.bbox, [255, 40, 40]);
+                let text = format!("{} {:.2}", name(d.class_id), d.score);
+                canvas.label(
+                    d.bbox[0],
+                    d.bbox[1] - 10.0,
+                    &text,
+                    [255, 255, 255],
+                    [200, 30, 30],
+                );
             }
             write_rgb_png(path, w, h, &canvas.rgb)?;
         }

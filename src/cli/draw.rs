@@ -53,6 +53,45 @@ impl Canvas {
         self.line([x1, y2], [x1, y1], c, 1);
     }
 
+    /// A text label (8x8 glyphs of `font8x8`, ASCII) on a filled background, its top-left
+    /// corner at `(x, y)`; moved inside the picture when it would leave it. For box captions:
+    /// put it just above the box (`y = y1 - 10`), it drops inside when the box is at the top.
+    pub fn label(&mut self, x: f32, y: f32, text: &str, fg: [u8; 3], bg: [u8; 3]) {
+        let glyphs: Vec<[u8; 8]> = text
+            .chars()
+            .map(|c| {
+                font8x8::legacy::BASIC_LEGACY[if c.is_ascii() {
+                    c as usize
+                } else {
+                    b'?' as usize
+                }]
+            })
+            .collect();
+        let (w, h) = (glyphs.len() as i64 * 8 + 2, 10i64);
+        let x0 = (x as i64).clamp(0, (self.width as i64 - w).max(0));
+        let y0 = if y < 0.0 {
+            (y + 10.0 + h as f32) as i64
+        } else {
+            y as i64
+        }
+        .clamp(0, (self.height as i64 - h).max(0));
+        for dy in 0..h {
+            for dx in 0..w {
+                self.put(x0 + dx, y0 + dy, bg);
+            }
+        }
+        for (k, g) in glyphs.iter().enumerate() {
+            for (row, bits) in g.iter().enumerate() {
+                for col in 0..8 {
+                    // font8x8: bit 0 is the leftmost pixel.
+                    if bits >> col & 1 == 1 {
+                        self.put(x0 + 1 + k as i64 * 8 + col, y0 + 1 + row as i64, fg);
+                    }
+                }
+            }
+        }
+    }
+
     /// The pose's X (red), Y (green) and Z (blue, the growth direction) axes, `len` metres
     /// long, projected by `camera`.
     pub fn axes(&mut self, pose: &Pose, camera: &Intrinsics, len: f64) {

@@ -522,6 +522,19 @@ impl Sink for Annotate {
         };
         let mut canvas = Canvas::from_bytes(color.width, color.height, &color.rgb);
         for (bud, pose) in frame.record.buds.iter().zip(&frame.camera_poses) {
+            // Caption: the bud's id in the record, its score, and the range to the origin
+            // (or that no pose was found).
+            let (text, bg) = match pose {
+                Some(p) => (
+                    format!("{} {:.2} {:.0}mm", bud.id, bud.score, p.origin.norm() * 1e3),
+                    [30, 140, 30],
+                ),
+                None => (
+                    format!("{} {:.2} no pose", bud.id, bud.score),
+                    [200, 110, 0],
+                ),
+            };
+            canvas.label(bud.bbox[0], bud.bbox[1] - 10.0, &text, [255, 255, 255], bg);
             match pose {
                 Some(p) => {
                     canvas.rect(bud.bbox, [60, 255, 60]);
