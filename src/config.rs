@@ -39,13 +39,27 @@ pub struct Config {
     pub output: OutputConfig,
     /// What `teabud run` reads.
     pub source: SourceConfig,
+    /// The live RealSense camera (`[source] input = "camera"`, `teabud record`).
+    pub camera: CameraConfig,
 }
 
-/// `[source]`: the frames of `teabud run`. The live camera source arrives with the camera
-/// issue; until then the service plays a recording in real time.
+/// Where `teabud run` takes its frames from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceInput {
+    /// `[source] recording`, played at its timestamps.
+    #[default]
+    Recording,
+    /// The live RealSense camera of `[camera]` (a build with the `realsense` feature).
+    Camera,
+}
+
+/// `[source]`: the frames of `teabud run`: a recording played in real time, or the camera.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SourceConfig {
+    /// `recording` or `camera`.
+    pub input: SourceInput,
     /// Recording played (directory format, .bag or .db3).
     pub recording: PathBuf,
     /// Times it is played (0: forever).
@@ -55,8 +69,94 @@ pub struct SourceConfig {
 impl Default for SourceConfig {
     fn default() -> Self {
         Self {
+            input: SourceInput::Recording,
             recording: PathBuf::from("samples/field"),
             repeat: 1,
+        }
+    }
+}
+
+/// `[camera]`: the live RealSense D4xx (feature `realsense`): both streams' resolution and
+/// rate, exposure, alignment, and how a camera that drops out is reconnected.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    /// Serial number of the camera to open; empty: the first one found.
+    pub serial: String,
+    /// Width of the colour and the depth stream, pixels.
+    pub width: u32,
+    /// Height of both streams, pixels.
+    pub height: u32,
+    /// Frame rate of both streams, frames per second.
+    pub fps: u32,
+    /// Colour sensor exposure, microseconds; 0: auto exposure.
+    pub color_exposure_us: f32,
+    /// Depth sensor exposure, microseconds; 0: auto exposure.
+    pub depth_exposure_us: f32,
+    /// Align depth to colour with librealsense's align block.
+    pub align: bool,
+    /// Waiting longer than this for a frame counts the camera as dropped, ms.
+    pub frame_timeout_ms: u64,
+    /// First wait before reconnecting a dropped camera, ms; doubled after each failed try.
+    pub reconnect_initial_ms: u64,
+    /// Longest wait between reconnection tries, ms.
+    pub reconnect_max_ms: u64,
+    /// Failed reconnection tries in a row before the source gives up (0: never).
+    pub reconnect_attempts: u32,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            serial: String::new(),
+            width: 640,
+            height: 480,
+            fps: 30,
+            color_exposure_us: 0.0,
+            depth_exposure_us: 0.0,
+            align: true,
+            frame_timeout_ms: 1000,
+            reconnect_initial_ms: 250,
+            reconnect_max_ms: 8000,
+            reconnect_attempts: 0,
+        }
+    }
+}
+
+impl CameraConfig {
+    /// Checks the values; the message names each bad field.
+    pub fn validate(&self) -> Result<(), String> {
+        let mut bad = Vec::new();
+        if !(1..=4096).contains(&self.width) || !(1..=4096).contains(&self.height) {
+            bad.push(format!(
+                "camera.width x height = {} x {} (must be 1..=4096 each)",
+                self.width, self.height
+            ));
+        }
+        if !(1..=300).contains(&self.fps) {
+            bad.push(format!("camera.fps = {} (must be 1..=300)", self.fps));
+        }
+        for (name, v) in [
+            ("color_exposure_us", self.color_exposure_us),
+            ("depth_exposure_us", self.depth_exposure_us),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                bad.push(format!("camera.{name} = {v} (must be >= 0; 0: auto)"));
+            }
+        }
+        if self.frame_timeout_ms == 0 {
+            bad.push("camera.frame_timeout_ms = 0 (must be positive)".into());
+        }
+        if self.reconnect_initial_ms == 0 || self.reconnect_max_ms < self.reconnect_initial_ms {
+            bad.push(format!(
+                "camera.reconnect_initial_ms = {}, reconnect_max_ms = {} (need 0 < initial <= max)",
+                self.reconnect_initial_ms, self.reconnect_max_ms
+            ));
+        }
+        if bad.is_empty() {
+            Ok(())
+        } else {
+            Err(bad.join("; "))
         }
     }
 }
@@ -429,6 +529,9 @@ impl Config {
         {
             bad.push(e);
         }
+        if let Err(e) = self.camera.validate() {
+            bad.push(e);
+        }
         if bad.is_empty() {
             Ok(())
         } else {
@@ -495,6 +598,16 @@ mod tests {
         assert!(e.contains("output.camera_to_base.rotation"), "{e}");
         let e = Config::parse("[pose]\nk = 0\n").unwrap_err().to_string();
         assert!(e.contains("pose") && e.contains("k = 0"), "{e}");
+        let e = Config::parse("[camera]\nfps = 0\nreconnect_max_ms = 1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("camera.fps") && e.contains("camera.reconnect_initial_ms"),
+            "{e}"
+        );
+        let c = Config::parse("[source]\ninput = \"camera\"\n[camera]\nwidth = 848\n").unwrap();
+        assert_eq!(c.source.input, SourceInput::Camera);
+        assert_eq!(c.camera.width, 848);
         let e = Config::parse("[pipeline]\npolicy = \"fast\"\n")
             .unwrap_err()
             .to_string();

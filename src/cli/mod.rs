@@ -10,6 +10,7 @@ mod eval_scene;
 mod frames_cmd;
 mod loss_cmd;
 mod pose_cmd;
+mod record_cmd;
 mod replay;
 mod svg;
 mod synth;
@@ -49,8 +50,13 @@ enum Command {
     EvalScene(eval_scene::EvalSceneCmd),
     /// Replay a recording through the whole pipeline: poses as JSON Lines / UDP, a summary.
     Replay(replay::ReplayCmd),
-    /// The live service (until the camera source exists: on `[source] recording`, paced).
+    /// The live service: the RealSense camera (`[source] input = "camera"`, feature
+    /// `realsense`) or `[source] recording`, paced.
     Run(replay::RunCmd),
+    /// Record the live RealSense camera to the directory format (`--frames N` or until
+    /// SIGINT).
+    #[cfg(feature = "realsense")]
+    Record(record_cmd::RecordCmd),
     /// Replay a synthetic recording (lossless) and score it against its gt.json.
     EvalReplay(replay::EvalReplayCmd),
     /// The configuration file: print the documented default, or check a file.
@@ -208,6 +214,8 @@ pub fn run() -> anyhow::Result<ExitCode> {
         Command::EvalScene(c) => c.run(),
         Command::Replay(c) => c.run(),
         Command::Run(c) => c.run(),
+        #[cfg(feature = "realsense")]
+        Command::Record(c) => c.run(),
         Command::EvalReplay(c) => c.run(),
         Command::Config(c) => c.run(),
     }

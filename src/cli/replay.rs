@@ -84,7 +84,7 @@ pub struct ReplayCmd {
 
 #[derive(Args)]
 pub struct RunCmd {
-    /// Config file (TOML): `[source]` names the recording until the camera source exists.
+    /// Config file (TOML): `[source]` picks the camera (`[camera]`) or a recording.
     #[arg(long)]
     config: Option<PathBuf>,
 }
@@ -229,23 +229,20 @@ impl RunCmd {
         for o in &config.output.sinks {
             sinks.push(o.parse::<OutputSpec>()?.open()?);
         }
-        let src = &config.source;
-        let source =
-            Repeat::open(&src.recording, src.repeat).with_context(|| "opening source.recording")?;
+        // A recording is paced at its timestamps; the camera paces itself.
         let options = RunOptions {
-            realtime: true,
+            realtime: config.source.input == teabud::config::SourceInput::Recording,
             ..Default::default()
         };
-        tracing::info!(recording = %src.recording.display(), "teabud run: live service on a recording (the camera source is not built yet)");
         let stop = stop_on_signals()?;
+        let source = super::record_cmd::run_source(&config, &stop)?;
         // Under systemd (Type=notify): ready once the model is loaded and the source open;
         // the watchdog is fed by frames reaching the sinks, so a stalled pipeline is restarted.
         if let Some(period) = sd_notify::watchdog_enabled() {
             sinks.push(Box::new(Watchdog::new(period)));
         }
         let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
-        let summary =
-            teabud::pipeline::run(Box::new(source), detect, &config, &options, sinks, &stop);
+        let summary = teabud::pipeline::run(source, detect, &config, &options, sinks, &stop);
         let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
         finish(&summary, None)
     }

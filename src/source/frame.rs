@@ -125,6 +125,15 @@ pub enum SourceError {
         /// What is wrong, and where.
         message: String,
     },
+    /// A device (the RealSense camera, or librealsense playing a file) that cannot be
+    /// opened or stopped delivering, naming it and what failed.
+    #[error("{device}: {message}")]
+    Device {
+        /// The camera (model and serial where known) or the file librealsense plays.
+        device: String,
+        /// What failed.
+        message: String,
+    },
     /// Readable, but missing something teabud needs (a stream, intrinsics).
     #[error("{path}: {message}")]
     Missing {

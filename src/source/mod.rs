@@ -8,6 +8,8 @@ pub mod db3;
 pub mod dir;
 pub mod frame;
 pub mod image;
+#[cfg(feature = "realsense")]
+pub mod realsense;
 pub mod repeat;
 pub mod synth;
 
