@@ -171,6 +171,29 @@ impl CellGrid {
         true
     }
 
+    /// Calls `f` with the input index and coordinates of every point in the 27 cells around
+    /// point `i` (itself included): a superset of its neighbours within the radius, for
+    /// callers with their own distance test.
+    #[inline]
+    pub fn for_each_candidate(&self, i: usize, mut f: impl FnMut(u32, &Point)) {
+        let c = self.coords[i];
+        let [nx, ny, nz] = self.dims;
+        let x0 = c[0].saturating_sub(1) as usize;
+        let x1 = (c[0] as usize + 1).min(nx - 1);
+        for z in c[2].saturating_sub(1) as usize..=(c[2] as usize + 1).min(nz - 1) {
+            for y in c[1].saturating_sub(1) as usize..=(c[1] as usize + 1).min(ny - 1) {
+                let row = (z * ny + y) * nx;
+                let (s, e) = (
+                    self.starts[row + x0] as usize,
+                    self.starts[row + x1 + 1] as usize,
+                );
+                for k in s..e {
+                    f(self.order[k], &self.sorted[k]);
+                }
+            }
+        }
+    }
+
     /// Number of points strictly within the radius of point `i` (itself included), counted
     /// up to `limit` (the count stops there: a filter only needs to know it is reached).
     #[inline]

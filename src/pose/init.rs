@@ -97,9 +97,7 @@ const GRAPH_RADIUS_M: f32 = 0.005;
 pub struct Geodesic {
     /// Fingerprint of the cloud the graph was built for.
     built: Option<u64>,
-    order: Vec<u32>,
-    pairs: Vec<(u32, u32, f32)>,
-    fill: Vec<u32>,
+    grid: crate::cloud::grid::CellGrid,
     offsets: Vec<u32>,
     edges: Vec<(u32, f32)>,
     dist: Vec<[f32; GEO_TIPS]>,
@@ -118,50 +116,24 @@ fn fingerprint(cloud: &[Point]) -> u64 {
 }
 
 impl Geodesic {
-    /// The neighbour graph in compressed rows: a sweep over the points sorted by x finds the
-    /// pairs within the radius without testing all pairs.
+    /// The neighbour graph in compressed rows. A cell grid a hair wider than the radius
+    /// proposes the candidates (the 27 cells around each point); the edge test is the f32
+    /// `0 < d^2 <= r^2` on the point pair, so the graph does not depend on the grid.
     fn build(&mut self, cloud: &[Point]) {
         let r = GRAPH_RADIUS_M;
-        self.order.clear();
-        self.order.extend(0..cloud.len() as u32);
-        self.order.sort_unstable_by(|&a, &b| {
-            cloud[a as usize][0]
-                .total_cmp(&cloud[b as usize][0])
-                .then(a.cmp(&b))
-        });
-        self.pairs.clear();
-        for (a, &i) in self.order.iter().enumerate() {
-            let p = &cloud[i as usize];
-            for &j in &self.order[a + 1..] {
-                let q = &cloud[j as usize];
-                if q[0] - p[0] > r {
-                    break;
-                }
+        self.grid.build(cloud, f64::from(r));
+        self.offsets.clear();
+        self.edges.clear();
+        self.offsets.push(0);
+        for (i, p) in cloud.iter().enumerate() {
+            let edges = &mut self.edges;
+            self.grid.for_each_candidate(i, |j, q| {
                 let d = dist2(p, q);
                 if d <= r * r && d > 0.0 {
-                    self.pairs.push((i, j, d.sqrt()));
+                    edges.push((j, d.sqrt()));
                 }
-            }
-        }
-        self.offsets.clear();
-        self.offsets.resize(cloud.len() + 1, 0);
-        for &(i, j, _) in &self.pairs {
-            self.offsets[i as usize + 1] += 1;
-            self.offsets[j as usize + 1] += 1;
-        }
-        for k in 1..self.offsets.len() {
-            self.offsets[k] += self.offsets[k - 1];
-        }
-        self.edges.clear();
-        self.edges
-            .resize(self.offsets[cloud.len()] as usize, (0, 0.0));
-        self.fill.clear();
-        self.fill.extend_from_slice(&self.offsets[..cloud.len()]);
-        for &(i, j, d) in &self.pairs {
-            self.edges[self.fill[i as usize] as usize] = (j, d);
-            self.fill[i as usize] += 1;
-            self.edges[self.fill[j as usize] as usize] = (i, d);
-            self.fill[j as usize] += 1;
+            });
+            self.offsets.push(self.edges.len() as u32);
         }
     }
 
