@@ -158,6 +158,6 @@ fn fast_eval(b: Bencher, q: usize) {
     let mut j = 0;
     b.bench_local(|| {
         j = (j + 1) % cands.len();
-        ev.eval(c, cands[j])
+        ev.eval(cands[j])
     });
 }

@@ -10,7 +10,7 @@
 //! [`LossEvaluator`] is the search's fast path: when only vertex `q` moves it caches, per
 //! point, the nearest of the elements that do not move, so one candidate costs two distances
 //! per point (for q >= 1) instead of 2n + 1; and it skips the points no candidate near v_q
-//! can take from their owner (summed once per query vertex, [`LossEvaluator::bound`]). Both
+//! can take from their owner (summed once per query vertex, [`LossEvaluator::prepare_within`]). Both
 //! take the same decisions; without the bound the totals are bit-identical, with it equal up
 //! to the order of the f64 sums (tested).
 
@@ -327,15 +327,17 @@ pub fn owners(points: &[Point], vertices: &[Point], out: &mut Vec<u8>) {
 pub struct LossEvaluator {
     q: usize,
     n: usize,
-    /// Per point: squared distance and index of the nearest vertex other than v_q.
-    other_v: Vec<(f32, u8)>,
-    /// Per point: squared distance and index of the nearest edge that does not move.
-    other_e: Vec<(f32, u8)>,
+    /// Points in the cloud (Z of the loss).
+    z: usize,
     fixed: heapless::Vec<Point, MAX_VERTICES>,
-    /// Sums of the points no candidate can take from their owner ([`LossEvaluator::bound`]).
+    /// Sums of the points no candidate can take from their owner.
     base: [Acc; 2 * MAX_VERTICES],
-    /// The other points: the ones `eval` visits.
-    affected: Vec<u32>,
+    /// The other points, the ones `eval` visits, in cloud order and contiguous: coordinates,
+    /// squared distance and index of the nearest vertex other than v_q, and of the nearest
+    /// edge that does not move.
+    pts: Vec<Point>,
+    other_v: Vec<(f32, u8)>,
+    other_e: Vec<(f32, u8)>,
 }
 
 /// Slack of the bound test, metres: far above f32 rounding of the distances (~1e-8 m) and
@@ -348,17 +350,36 @@ impl LossEvaluator {
         Self::default()
     }
 
-    /// Caches what does not change while `vertices[q]` moves. `vertices` must be valid
+    /// Caches what does not change while `vertices[q]` moves anywhere; `eval` then visits
+    /// every point and its totals are bit-identical to [`loss`]. `vertices` must be valid
     /// (3..=8 finite points).
     pub fn prepare(&mut self, points: &[Point], vertices: &[Point], q: usize) {
+        self.prepare_within(points, vertices, q, f32::INFINITY);
+    }
+
+    /// As [`LossEvaluator::prepare`], for candidates within `radius` of the current v_q only
+    /// (the search's k nearest points). A candidate vertex is then at least `|p - v_q| -
+    /// radius` from a point p, and a moved edge at least its old segment's distance less
+    /// `radius` (the segments share one end and their other ends are `radius` apart, so they
+    /// are within `radius` of each other). A point whose owner among the elements that stay
+    /// put is nearer than that, by a margin, keeps its owner for every such candidate: its
+    /// distance is summed here once, and `eval` visits only the others. Per-point values are
+    /// those of the full loss; only the order of the f64 sums differs (~1e-16 relative).
+    pub fn prepare_within(&mut self, points: &[Point], vertices: &[Point], q: usize, radius: f32) {
         let n = vertices.len() - 1;
         self.q = q;
         self.n = n;
+        self.z = points.len();
         self.fixed.clear();
         self.fixed.extend(vertices.iter().copied());
+        let vq = vertices[q];
         let edges: heapless::Vec<Edge, MAX_VERTICES> = (0..n)
             .map(|j| Edge::new(&vertices[0], &vertices[j + 1]))
             .collect();
+        // The edges that move with v_q: all of them for v0, one otherwise.
+        let moving = if q == 0 { 0..n } else { q - 1..q };
+        self.base = [Acc::default(); 2 * MAX_VERTICES];
+        self.pts.clear();
         self.other_v.clear();
         self.other_e.clear();
         for p in points {
@@ -384,65 +405,39 @@ impl LossEvaluator {
                     }
                 }
             }
+            if radius.is_finite() {
+                let owner = if edge_wins(dv2, de2) { de2 } else { dv2 };
+                let mut near2 = d2(p, &vq);
+                for e in &edges[moving.clone()] {
+                    near2 = near2.min(e.dist2_segment(p));
+                }
+                if near2.sqrt() - radius > owner.sqrt() + TIE_TOLERANCE + BOUND_MARGIN {
+                    assign(&mut self.base, n, dv2, iv as usize, de2, je as usize);
+                    continue;
+                }
+            }
+            self.pts.push(*p);
             self.other_v.push((dv2, iv));
             self.other_e.push((de2, je));
         }
-        self.base = [Acc::default(); 2 * MAX_VERTICES];
-        self.affected.clear();
-        self.affected.extend(0..points.len() as u32);
     }
 
-    /// Restricts the following `eval`s to candidates within `radius` of the current v_q
-    /// (the search's k nearest points). A candidate vertex is then at least `|p - v_q| -
-    /// radius` from a point p, and a moved edge at least its old segment's distance less
-    /// `radius` (the segments share one end and their other ends are `radius` apart, so they
-    /// are within `radius` of each other). A point whose owner among the elements that stay
-    /// put is nearer than that, by a margin, keeps its owner for every such candidate: its
-    /// distance is summed here once, and `eval` visits only the others. Per-point values are
-    /// those of the full loss; only the order of the f64 sums differs (~1e-16 relative).
-    pub fn bound(&mut self, points: &[Point], radius: f32) {
-        let (q, n) = (self.q, self.n);
-        let vq = self.fixed[q];
-        let moving: heapless::Vec<Edge, MAX_VERTICES> = if q == 0 {
-            (0..n).map(|j| Edge::new(&vq, &self.fixed[j + 1])).collect()
-        } else {
-            core::iter::once(Edge::new(&self.fixed[0], &vq)).collect()
-        };
-        self.base = [Acc::default(); 2 * MAX_VERTICES];
-        self.affected.clear();
-        for (i, p) in points.iter().enumerate() {
-            let (dv2, iv) = self.other_v[i];
-            let (de2, je) = self.other_e[i];
-            let owner = if edge_wins(dv2, de2) { de2 } else { dv2 };
-            let mut near2 = d2(p, &vq);
-            for e in &moving {
-                near2 = near2.min(e.dist2_segment(p));
-            }
-            if near2.sqrt() - radius > owner.sqrt() + TIE_TOLERANCE + BOUND_MARGIN {
-                assign(&mut self.base, n, dv2, iv as usize, de2, je as usize);
-            } else {
-                self.affected.push(i as u32);
-            }
-        }
-    }
-
-    /// Points `eval` visits (all after `prepare`, fewer after `bound`).
+    /// Points `eval` visits (all after `prepare`, fewer after `prepare_within`).
     pub fn affected(&self) -> usize {
-        self.affected.len()
+        self.pts.len()
     }
 
-    /// The total loss with v_q moved to `cand` (the prepared `q` and vertex set).
-    pub fn eval(&self, points: &[Point], cand: Point) -> f64 {
+    /// The total loss with v_q moved to `cand` (the prepared cloud, `q` and vertex set).
+    pub fn eval(&self, cand: Point) -> f64 {
         let (q, n) = (self.q, self.n);
         let mut verts = self.fixed.clone();
         verts[q] = cand;
         let mut accs = self.base;
+        let rows = self.pts.iter().zip(&self.other_v).zip(&self.other_e);
         if q == 0 {
             let edges: heapless::Vec<Edge, MAX_VERTICES> =
                 (0..n).map(|j| Edge::new(&cand, &verts[j + 1])).collect();
-            for &i in &self.affected {
-                let (i, p) = (i as usize, &points[i as usize]);
-                let (mut dv2, mut iv) = self.other_v[i];
+            for ((p, &(mut dv2, mut iv)), _) in rows {
                 let d = d2(p, &cand);
                 // v0 has the lowest index, so it wins exact ties.
                 if d <= dv2 {
@@ -460,14 +455,11 @@ impl LossEvaluator {
         } else {
             let edge = Edge::new(&verts[0], &cand);
             let jq = q - 1;
-            for &i in &self.affected {
-                let (i, p) = (i as usize, &points[i as usize]);
-                let (mut dv2, mut iv) = self.other_v[i];
+            for ((p, &(mut dv2, mut iv)), &(mut de2, mut je)) in rows {
                 let d = d2(p, &cand);
                 if d < dv2 || (d == dv2 && q < iv as usize) {
                     (dv2, iv) = (d, q as u8);
                 }
-                let (mut de2, mut je) = self.other_e[i];
                 let d = edge.dist2_inside(p);
                 if d < de2 || (d == de2 && d.is_finite() && jq < je as usize) {
                     (de2, je) = (d, jq as u8);
@@ -475,7 +467,7 @@ impl LossEvaluator {
                 assign(&mut accs, n, dv2, iv as usize, de2, je as usize);
             }
         }
-        combine(&accs, n, points.len(), eta(&verts)).0
+        combine(&accs, n, self.z, eta(&verts)).0
     }
 }
 
@@ -607,7 +599,7 @@ mod tests {
                     let mut vs = verts.clone();
                     vs[q] = pts[c];
                     let full = loss(&pts, &vs).unwrap().total;
-                    let fast = ev.eval(&pts, pts[c]);
+                    let fast = ev.eval(pts[c]);
                     assert_eq!(full.to_bits(), fast.to_bits(), "n={n} q={q} c={c}");
                 }
                 // Bounded to the 8 nearest candidates: the same values up to the order of the
@@ -616,7 +608,7 @@ mod tests {
                 near.sort_by(|&a, &b| d2(&pts[a], &verts[q]).total_cmp(&d2(&pts[b], &verts[q])));
                 let cands = &near[1..9];
                 let radius = d2(&pts[cands[7]], &verts[q]).sqrt();
-                ev.bound(&pts, radius);
+                ev.prepare_within(&pts, &verts, q, radius);
                 assert!(
                     q == 0 || ev.affected() < pts.len(),
                     "n={n} q={q}: nothing bounded"
@@ -625,7 +617,7 @@ mod tests {
                     let mut vs = verts.clone();
                     vs[q] = pts[c];
                     let full = loss(&pts, &vs).unwrap().total;
-                    let fast = ev.eval(&pts, pts[c]);
+                    let fast = ev.eval(pts[c]);
                     assert!(
                         (full - fast).abs() <= 1e-12 * full.abs(),
                         "n={n} q={q} c={c}: {full} vs {fast}"

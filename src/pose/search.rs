@@ -88,34 +88,50 @@ impl Searcher {
         let mut iterations = 1usize;
         let mut cycles = 0usize;
         let k = limits.k.max(1);
+        // Moves made so far, and per vertex the move count when its neighbours last failed to
+        // improve the loss: while no vertex has moved since, trying them again would repeat
+        // the same evaluations with the same outcome, so they are skipped (the search ends
+        // where it did without the skip, on fewer iterations).
+        let mut moves = 0usize;
+        let mut failed_at = [usize::MAX; MAX_VERTICES];
         let stop = 'outer: loop {
             let mut improved = false;
             for q in 0..=n {
+                if failed_at[q] == moves {
+                    continue;
+                }
                 if limits.deadline.is_some_and(|d| Instant::now() >= d) {
                     break 'outer Stop::Budget;
                 }
+                let moves_before = moves;
                 self.nearest(points, &idx, q, k);
                 if self.neighbours.is_empty() {
                     continue;
                 }
-                self.eval.prepare(points, &self.verts, q);
                 // The candidates lie within the farthest neighbour's distance of v_q.
                 let radius = self.neighbours.last().map_or(0.0, |n| n.0.sqrt());
-                self.eval.bound(points, radius);
+                self.eval.prepare_within(points, &self.verts, q, radius);
                 for c in 0..self.neighbours.len() {
                     if iterations_used + iterations >= limits.max_iterations {
                         break 'outer Stop::Iterations;
                     }
                     let cand = self.neighbours[c].1;
-                    let l = self.eval.eval(points, points[cand as usize]);
+                    let l = self.eval.eval(points[cand as usize]);
                     iterations += 1;
                     if l < best {
                         best = l;
                         idx[q] = cand;
                         self.verts[q] = points[cand as usize];
                         improved = true;
+                        moves += 1;
                     }
                 }
+                // A vertex that moved has new neighbours: it keeps its next turn.
+                failed_at[q] = if moves == moves_before {
+                    moves
+                } else {
+                    usize::MAX
+                };
             }
             cycles += 1;
             if !improved {
