@@ -340,6 +340,10 @@ pub struct LossEvaluator {
     other_e: Vec<(f32, u8)>,
 }
 
+/// Most candidates [`LossEvaluator::eval_batch`] takes at once (the search's k, 8 by default,
+/// fits in one batch).
+pub const BATCH: usize = 8;
+
 /// Slack of the bound test, metres: far above f32 rounding of the distances (~1e-8 m) and
 /// the tie tolerance, far below the point spacing.
 const BOUND_MARGIN: f32 = 1e-5;
@@ -425,6 +429,151 @@ impl LossEvaluator {
     /// Points `eval` visits (all after `prepare`, fewer after `prepare_within`).
     pub fn affected(&self) -> usize {
         self.pts.len()
+    }
+
+    /// The total losses with v_q moved to each of `cands` (at most [`BATCH`]), in one pass
+    /// over the points: `out[c]` equals `eval(cands[c])` bit for bit (the same decisions
+    /// and the same sums in the same order), but each point is read once for all of them,
+    /// and the distances to the candidates are computed lane by lane (SIMD-friendly).
+    pub fn eval_batch(&self, cands: &[Point], out: &mut [f64]) {
+        assert!(cands.len() <= BATCH && out.len() >= cands.len());
+        let m = cands.len();
+        if m == 0 {
+            return;
+        }
+        let (q, n) = (self.q, self.n);
+        // Candidates (and their edges) as lanes; unused lanes repeat the last candidate and
+        // are ignored.
+        let lane = |c: usize| cands[c.min(m - 1)];
+        if q == 0 {
+            self.eval_batch_v0(cands, &lane, out);
+            return;
+        }
+        let v0 = self.fixed[0];
+        let cx: [f32; BATCH] = std::array::from_fn(|c| lane(c)[0]);
+        let cy: [f32; BATCH] = std::array::from_fn(|c| lane(c)[1]);
+        let cz: [f32; BATCH] = std::array::from_fn(|c| lane(c)[2]);
+        let edges: [Edge; BATCH] = std::array::from_fn(|c| Edge::new(&v0, &lane(c)));
+        let ex: [f32; BATCH] = std::array::from_fn(|c| edges[c].e[0]);
+        let ey: [f32; BATCH] = std::array::from_fn(|c| edges[c].e[1]);
+        let ez: [f32; BATCH] = std::array::from_fn(|c| edges[c].e[2]);
+        let il: [f32; BATCH] = std::array::from_fn(|c| edges[c].inv_len2);
+        let jq = (q - 1) as u8;
+        let mut accs = [self.base; BATCH];
+        let rows = self.pts.iter().zip(&self.other_v).zip(&self.other_e);
+        for ((p, &(dv2, iv)), &(de2, je)) in rows {
+            let (wx, wy, wz) = (p[0] - v0[0], p[1] - v0[1], p[2] - v0[2]);
+            let mut sv = [0f32; BATCH];
+            let mut se = [0f32; BATCH];
+            let mut ov = [0u8; BATCH];
+            let mut oe = [0u8; BATCH];
+            for c in 0..BATCH {
+                // The candidate as a vertex (as `d2`), ties to the lower index.
+                let (dx, dy, dz) = (p[0] - cx[c], p[1] - cy[c], p[2] - cz[c]);
+                let d = dx * dx + dy * dy + dz * dz;
+                let take = d < dv2 || (d == dv2 && q < iv as usize);
+                sv[c] = if take { d } else { dv2 };
+                ov[c] = if take { q as u8 } else { iv };
+                // Its edge (as `Edge::dist2_inside`).
+                let t = (wx * ex[c] + wy * ey[c] + wz * ez[c]) * il[c];
+                let (qx, qy, qz) = (wx - t * ex[c], wy - t * ey[c], wz - t * ez[c]);
+                let de = if t > 0.0 && t < 1.0 {
+                    qx * qx + qy * qy + qz * qz
+                } else {
+                    f32::INFINITY
+                };
+                let take = de < de2 || (de == de2 && de.is_finite() && jq < je);
+                se[c] = if take { de } else { de2 };
+                oe[c] = if take { jq } else { je };
+            }
+            for c in 0..BATCH {
+                sv[c] = sv[c].sqrt();
+                se[c] = se[c].sqrt();
+            }
+            for c in 0..m {
+                // `assign` on the square roots: the edge must beat the vertex by the tolerance.
+                if se[c] < sv[c] - TIE_TOLERANCE {
+                    accs[c][n + 1 + oe[c] as usize].add(se[c]);
+                } else {
+                    accs[c][ov[c] as usize].add(sv[c]);
+                }
+            }
+        }
+        for c in 0..m {
+            let mut verts = self.fixed.clone();
+            verts[q] = cands[c];
+            out[c] = combine(&accs[c], n, self.z, eta(&verts)).0;
+        }
+    }
+
+    /// `eval_batch` for v0: every edge moves with it (edge j runs from the candidate to v_{j+1}).
+    fn eval_batch_v0(&self, cands: &[Point], lane: &dyn Fn(usize) -> Point, out: &mut [f64]) {
+        let (m, n) = (cands.len(), self.n);
+        let ax: [f32; BATCH] = std::array::from_fn(|c| lane(c)[0]);
+        let ay: [f32; BATCH] = std::array::from_fn(|c| lane(c)[1]);
+        let az: [f32; BATCH] = std::array::from_fn(|c| lane(c)[2]);
+        // Per edge j and lane c: direction and inverse squared length, as `Edge::new`.
+        let mut ex = [[0f32; BATCH]; MAX_VERTICES];
+        let mut ey = [[0f32; BATCH]; MAX_VERTICES];
+        let mut ez = [[0f32; BATCH]; MAX_VERTICES];
+        let mut il = [[0f32; BATCH]; MAX_VERTICES];
+        for j in 0..n {
+            for c in 0..BATCH {
+                let e = Edge::new(&lane(c), &self.fixed[j + 1]);
+                (ex[j][c], ey[j][c], ez[j][c], il[j][c]) = (e.e[0], e.e[1], e.e[2], e.inv_len2);
+            }
+        }
+        let mut accs = [self.base; BATCH];
+        for (p, &(dv2, iv)) in self.pts.iter().zip(&self.other_v) {
+            let mut sv = [0f32; BATCH];
+            let mut ov = [0u8; BATCH];
+            let mut se = [f32::INFINITY; BATCH];
+            let mut oe = [0u8; BATCH];
+            let (mut wx, mut wy, mut wz) = ([0f32; BATCH], [0f32; BATCH], [0f32; BATCH]);
+            for c in 0..BATCH {
+                (wx[c], wy[c], wz[c]) = (p[0] - ax[c], p[1] - ay[c], p[2] - az[c]);
+                // v0 has the lowest index, so it wins exact ties.
+                let d = wx[c] * wx[c] + wy[c] * wy[c] + wz[c] * wz[c];
+                let take = d <= dv2;
+                sv[c] = if take { d } else { dv2 };
+                ov[c] = if take { 0 } else { iv };
+            }
+            for j in 0..n {
+                for c in 0..BATCH {
+                    let t = (wx[c] * ex[j][c] + wy[c] * ey[j][c] + wz[c] * ez[j][c]) * il[j][c];
+                    let (qx, qy, qz) = (
+                        wx[c] - t * ex[j][c],
+                        wy[c] - t * ey[j][c],
+                        wz[c] - t * ez[j][c],
+                    );
+                    let de = if t > 0.0 && t < 1.0 {
+                        qx * qx + qy * qy + qz * qz
+                    } else {
+                        f32::INFINITY
+                    };
+                    // The first nearest edge wins exact ties, as in `nearest`.
+                    let take = de < se[c];
+                    se[c] = if take { de } else { se[c] };
+                    oe[c] = if take { j as u8 } else { oe[c] };
+                }
+            }
+            for c in 0..BATCH {
+                sv[c] = sv[c].sqrt();
+                se[c] = se[c].sqrt();
+            }
+            for c in 0..m {
+                if se[c] < sv[c] - TIE_TOLERANCE {
+                    accs[c][n + 1 + oe[c] as usize].add(se[c]);
+                } else {
+                    accs[c][ov[c] as usize].add(sv[c]);
+                }
+            }
+        }
+        for c in 0..m {
+            let mut verts = self.fixed.clone();
+            verts[0] = cands[c];
+            out[c] = combine(&accs[c], n, self.z, eta(&verts)).0;
+        }
     }
 
     /// The total loss with v_q moved to `cand` (the prepared cloud, `q` and vertex set).
@@ -612,6 +761,23 @@ mod tests {
                 assert!(
                     q == 0 || ev.affected() < pts.len(),
                     "n={n} q={q}: nothing bounded"
+                );
+                // A batch of the same candidates: each equal to its own evaluation, bit for bit.
+                let batch: Vec<Point> = cands.iter().map(|&c| pts[c]).collect();
+                let mut out = [0f64; BATCH];
+                ev.eval_batch(&batch, &mut out);
+                for (b, &c) in cands.iter().enumerate() {
+                    assert_eq!(
+                        out[b].to_bits(),
+                        ev.eval(pts[c]).to_bits(),
+                        "n={n} q={q} c={c}"
+                    );
+                }
+                ev.eval_batch(&batch[..3], &mut out);
+                assert_eq!(
+                    out[2].to_bits(),
+                    ev.eval(batch[2]).to_bits(),
+                    "a short batch"
                 );
                 for &c in cands {
                     let mut vs = verts.clone();

@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use super::loss::{LossEvaluator, MAX_VERTICES, loss};
+use super::loss::{BATCH, LossEvaluator, MAX_VERTICES, loss};
 use crate::cloud::{Point, dist2};
 
 /// Vertex indices into the searched cloud, v0..vn.
@@ -58,6 +58,7 @@ pub struct SearchOutcome {
 pub struct Searcher {
     eval: LossEvaluator,
     neighbours: Vec<(f32, u32)>,
+    cands: heapless::Vec<Point, BATCH>,
     verts: heapless::Vec<Point, MAX_VERTICES>,
 }
 
@@ -111,19 +112,30 @@ impl Searcher {
                 // The candidates lie within the farthest neighbour's distance of v_q.
                 let radius = self.neighbours.last().map_or(0.0, |n| n.0.sqrt());
                 self.eval.prepare_within(points, &self.verts, q, radius);
-                for c in 0..self.neighbours.len() {
-                    if iterations_used + iterations >= limits.max_iterations {
-                        break 'outer Stop::Iterations;
+                // The k evaluations are independent (each moves v_q from where it stood), so
+                // they run in batches; keeping each improvement in turn ends at the first best.
+                for chunk in self.neighbours.chunks(BATCH) {
+                    let left = limits
+                        .max_iterations
+                        .saturating_sub(iterations_used + iterations);
+                    let take = chunk.len().min(left);
+                    self.cands.clear();
+                    self.cands
+                        .extend(chunk[..take].iter().map(|c| points[c.1 as usize]));
+                    let mut losses = [0f64; BATCH];
+                    self.eval.eval_batch(&self.cands, &mut losses);
+                    iterations += take;
+                    for (c, &l) in chunk[..take].iter().zip(&losses) {
+                        if l < best {
+                            best = l;
+                            idx[q] = c.1;
+                            self.verts[q] = points[c.1 as usize];
+                            improved = true;
+                            moves += 1;
+                        }
                     }
-                    let cand = self.neighbours[c].1;
-                    let l = self.eval.eval(points[cand as usize]);
-                    iterations += 1;
-                    if l < best {
-                        best = l;
-                        idx[q] = cand;
-                        self.verts[q] = points[cand as usize];
-                        improved = true;
-                        moves += 1;
+                    if take < chunk.len() {
+                        break 'outer Stop::Iterations;
                     }
                 }
                 // A vertex that moved has new neighbours: it keeps its next turn.
