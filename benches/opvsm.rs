@@ -161,3 +161,31 @@ fn fast_eval(b: Bencher, q: usize) {
         ev.eval(cands[j])
     });
 }
+
+/// Eight candidate evaluations for v2 in one pass (`eval_batch`, as the search runs them);
+/// divide by 8 to compare with `loss_fast`.
+#[divan::bench]
+fn loss_batch8(b: Bencher) {
+    batch_eval(b, 2);
+}
+
+/// The same for v0 (every edge moves).
+#[divan::bench]
+fn loss_batch8_v0(b: Bencher) {
+    batch_eval(b, 0);
+}
+
+fn batch_eval(b: Bencher, q: usize) {
+    let cs = clouds();
+    let c = &cs[0].1;
+    let (verts, cands) = candidates(c);
+    let mut ev = LossEvaluator::new();
+    ev.prepare(c, &verts, q);
+    let mut out = [0f64; teabud::pose::loss::BATCH];
+    let mut j = 0;
+    b.bench_local(|| {
+        j = (j + 8) % cands.len();
+        ev.eval_batch(&cands[j..j + 8], &mut out);
+        out[0]
+    });
+}
