@@ -1,4 +1,5 @@
-//! The real D435 recording (`tests/fixtures/realsense/single_depth_color_640x480.bag`)
+//! The real D435 recording (`tests/fixtures/realsense/single_depth_color_640x480.bag`) and the
+//! ROS 2 bag fixture (`sw_device.db3`)
 //! played through librealsense itself (feature `realsense`: `PlaybackSource`, librealsense's
 //! rosbag reader and align block) against teabud's native reader (`teabud::source::open`).
 //!
@@ -69,12 +70,28 @@ fn paired<'a>(
         .collect()
 }
 
+const DB3: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/fixtures/realsense/sw_device.db3"
+);
+
 #[test]
 fn raw_playback_equals_the_native_reader() {
-    let native_src = open(BAG).unwrap();
+    raw_playback_equals_native(BAG);
+}
+
+/// The ROS 2 bag librealsense 2.59 writes (`tools/make_db3_fixture.py`), through its reader
+/// and ours.
+#[test]
+fn raw_db3_playback_equals_the_native_reader() {
+    raw_playback_equals_native(DB3);
+}
+
+fn raw_playback_equals_native(path: &str) {
+    let native_src = open(path).unwrap();
     let native_info = native_src.info().clone();
     let native = frames(native_src);
-    let sdk_src = PlaybackSource::open(BAG, false).unwrap();
+    let sdk_src = PlaybackSource::open(path, false).unwrap();
     let info = sdk_src.info().clone();
     let sdk = frames(Box::new(sdk_src));
     eprintln!(
@@ -119,6 +136,8 @@ fn raw_playback_equals_the_native_reader() {
     }
 
     assert!(!sdk.is_empty());
+    // Depth by depth timestamp, colour by colour timestamp: librealsense's syncer may pair a
+    // depth frame with the previous colour frame (it differs from run to run on the db3).
     for (s, n) in paired(&sdk, &native) {
         assert_eq!(s.depth.len(), n.depth.len());
         let differing = s.depth.iter().zip(&n.depth).filter(|(a, b)| a != b).count();
@@ -127,15 +146,17 @@ fn raw_playback_equals_the_native_reader() {
             "depth at {} ms differs in {differing} pixels",
             s.depth_timestamp_ms
         );
-        let (sc, nc) = (s.color.as_ref().unwrap(), n.color.as_ref().unwrap());
-        assert!((s.color_timestamp_ms.unwrap() - n.color_timestamp_ms.unwrap()).abs() < 1e-3);
-        assert_eq!((sc.width, sc.height), (nc.width, nc.height));
-        assert!(
-            sc.rgb == nc.rgb,
-            "colour at {:?} ms differs",
-            s.color_timestamp_ms
-        );
         assert_eq!(s.depth_scale, n.depth_scale);
+    }
+    for s in &sdk {
+        let (sc, st) = (s.color.as_ref().unwrap(), s.color_timestamp_ms.unwrap());
+        let n = native
+            .iter()
+            .find(|n| n.color_timestamp_ms.is_some_and(|t| (t - st).abs() < 1e-3))
+            .unwrap_or_else(|| panic!("librealsense colour at {st} ms has no native frame"));
+        let nc = n.color.as_ref().unwrap();
+        assert_eq!((sc.width, sc.height), (nc.width, nc.height));
+        assert!(sc.rgb == nc.rgb, "colour at {st} ms differs");
     }
 }
 

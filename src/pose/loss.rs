@@ -340,6 +340,31 @@ pub struct LossEvaluator {
     other_e: Vec<(f32, u8)>,
 }
 
+/// [`assign`] for the first `m` lanes of a batch: squared distances and owners of the nearest
+/// vertex (`sv`, `ov`) and edge (`se`, `oe`) per lane, rooted here lane by lane.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn assign_lanes(
+    accs: &mut [[Acc; 2 * MAX_VERTICES]; BATCH],
+    n: usize,
+    m: usize,
+    sv: &[f32; BATCH],
+    ov: &[u8; BATCH],
+    se: &[f32; BATCH],
+    oe: &[u8; BATCH],
+) {
+    let rv: [f32; BATCH] = std::array::from_fn(|c| sv[c].sqrt());
+    let re: [f32; BATCH] = std::array::from_fn(|c| se[c].sqrt());
+    for c in 0..m {
+        // `edge_wins` on the roots: the edge must beat the vertex by the tolerance.
+        if re[c] < rv[c] - TIE_TOLERANCE {
+            accs[c][n + 1 + oe[c] as usize].add(re[c]);
+        } else {
+            accs[c][ov[c] as usize].add(rv[c]);
+        }
+    }
+}
+
 /// Most candidates [`LossEvaluator::eval_batch`] takes at once (the search's k, 8 by default,
 /// fits in one batch).
 pub const BATCH: usize = 8;
@@ -486,24 +511,9 @@ impl LossEvaluator {
                 se[c] = if take { de } else { de2 };
                 oe[c] = if take { jq } else { je };
             }
-            for c in 0..BATCH {
-                sv[c] = sv[c].sqrt();
-                se[c] = se[c].sqrt();
-            }
-            for c in 0..m {
-                // `assign` on the square roots: the edge must beat the vertex by the tolerance.
-                if se[c] < sv[c] - TIE_TOLERANCE {
-                    accs[c][n + 1 + oe[c] as usize].add(se[c]);
-                } else {
-                    accs[c][ov[c] as usize].add(sv[c]);
-                }
-            }
+            assign_lanes(&mut accs, n, m, &sv, &ov, &se, &oe);
         }
-        for c in 0..m {
-            let mut verts = self.fixed.clone();
-            verts[q] = cands[c];
-            out[c] = combine(&accs[c], n, self.z, eta(&verts)).0;
-        }
+        self.combine_lanes(&accs, cands, out);
     }
 
     /// `eval_batch` for v0: every edge moves with it (edge j runs from the candidate to v_{j+1}).
@@ -557,22 +567,17 @@ impl LossEvaluator {
                     oe[c] = if take { j as u8 } else { oe[c] };
                 }
             }
-            for c in 0..BATCH {
-                sv[c] = sv[c].sqrt();
-                se[c] = se[c].sqrt();
-            }
-            for c in 0..m {
-                if se[c] < sv[c] - TIE_TOLERANCE {
-                    accs[c][n + 1 + oe[c] as usize].add(se[c]);
-                } else {
-                    accs[c][ov[c] as usize].add(sv[c]);
-                }
-            }
+            assign_lanes(&mut accs, n, m, &sv, &ov, &se, &oe);
         }
-        for c in 0..m {
+        self.combine_lanes(&accs, cands, out);
+    }
+
+    /// The totals of a batch from its lanes' sums.
+    fn combine_lanes(&self, accs: &[[Acc; 2 * MAX_VERTICES]], cands: &[Point], out: &mut [f64]) {
+        for (c, cand) in cands.iter().enumerate() {
             let mut verts = self.fixed.clone();
-            verts[0] = cands[c];
-            out[c] = combine(&accs[c], n, self.z, eta(&verts)).0;
+            verts[self.q] = *cand;
+            out[c] = combine(&accs[c], self.n, self.z, eta(&verts)).0;
         }
     }
 
