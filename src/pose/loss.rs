@@ -467,13 +467,13 @@ impl LossEvaluator {
             return;
         }
         let (q, n) = (self.q, self.n);
+        if q == 0 {
+            self.eval_batch_v0(cands, out);
+            return;
+        }
         // Candidates (and their edges) as lanes; unused lanes repeat the last candidate and
         // are ignored.
         let lane = |c: usize| cands[c.min(m - 1)];
-        if q == 0 {
-            self.eval_batch_v0(cands, &lane, out);
-            return;
-        }
         let v0 = self.fixed[0];
         let cx: [f32; BATCH] = std::array::from_fn(|c| lane(c)[0]);
         let cy: [f32; BATCH] = std::array::from_fn(|c| lane(c)[1]);
@@ -517,8 +517,10 @@ impl LossEvaluator {
     }
 
     /// `eval_batch` for v0: every edge moves with it (edge j runs from the candidate to v_{j+1}).
-    fn eval_batch_v0(&self, cands: &[Point], lane: &dyn Fn(usize) -> Point, out: &mut [f64]) {
+    fn eval_batch_v0(&self, cands: &[Point], out: &mut [f64]) {
         let (m, n) = (cands.len(), self.n);
+        // As in `eval_batch`: unused lanes repeat the last candidate.
+        let lane = |c: usize| cands[c.min(m - 1)];
         let ax: [f32; BATCH] = std::array::from_fn(|c| lane(c)[0]);
         let ay: [f32; BATCH] = std::array::from_fn(|c| lane(c)[1]);
         let az: [f32; BATCH] = std::array::from_fn(|c| lane(c)[2]);

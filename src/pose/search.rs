@@ -96,7 +96,7 @@ impl Searcher {
         let mut moves = 0usize;
         let mut failed_at = [usize::MAX; MAX_VERTICES];
         let stop = 'outer: loop {
-            let mut improved = false;
+            let moves_at_cycle_start = moves;
             for q in 0..=n {
                 if failed_at[q] == moves {
                     continue;
@@ -130,7 +130,6 @@ impl Searcher {
                             best = l;
                             idx[q] = c.1;
                             self.verts[q] = points[c.1 as usize];
-                            improved = true;
                             moves += 1;
                         }
                     }
@@ -146,7 +145,7 @@ impl Searcher {
                 };
             }
             cycles += 1;
-            if !improved {
+            if moves == moves_at_cycle_start {
                 break Stop::Converged;
             }
         };
