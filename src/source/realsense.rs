@@ -1,6 +1,7 @@
 //! Frames through librealsense (feature `realsense`, the `realsense-rust` crate): the live
-//! D4xx camera ([`CameraSource`]) and librealsense's own playback of a `.bag` recording
-//! ([`PlaybackSource`]), a second path beside the native reader [`crate::source::bag`].
+//! D4xx camera ([`CameraSource`]) and librealsense's own playback of a `.bag` or `.db3`
+//! recording ([`PlaybackSource`]), a second path beside the native readers
+//! [`crate::source::bag`] and [`crate::source::db3`].
 //!
 //! Both deliver colour (RGB8) and depth (Z16) framesets from a librealsense pipeline,
 //! optionally with the depth aligned to colour by librealsense's align block; the
@@ -586,10 +587,11 @@ fn take_error(err: *mut sys::rs2_error) -> Option<String> {
     }
 }
 
-/// A `.bag` recording played by librealsense itself (its rosbag reader and, when asked, its
-/// align block), frame by frame and not in real time: every frameset is delivered. The
-/// second path beside the native [`crate::source::bag::BagSource`], to check one against the
-/// other and to read what the native reader does not.
+/// A `.bag` or `.db3` recording played by librealsense itself (its rosbag readers and, when
+/// asked, its align block), frame by frame and not in real time: every frameset is
+/// delivered. The second path beside the native [`crate::source::bag::BagSource`] and
+/// [`crate::source::db3::Db3Source`], to check one against the other and to read what the
+/// native readers do not.
 pub struct PlaybackSource {
     path: PathBuf,
     context: NonNull<sys::rs2_context>,
@@ -623,6 +625,8 @@ impl PlaybackSource {
         };
         let cpath = CString::new(path.to_string_lossy().as_bytes())
             .map_err(|_| fail("path", "contains a NUL byte".into()))?;
+        // Before any librealsense object exists, so that its failure leaks none.
+        let asm = Assembler::new(path.display().to_string(), align, PLAYBACK_STALL)?;
         let mut err = std::ptr::null_mut();
         // SAFETY: plain librealsense C calls; every pointer is checked before use and owned by
         // the source (released in Drop) or released here on failure.
@@ -699,7 +703,7 @@ impl PlaybackSource {
                 }
             };
             let mut src = Self {
-                asm: Assembler::new(path.display().to_string(), align, PLAYBACK_STALL)?,
+                asm,
                 path: path.clone(),
                 context,
                 pipeline,
