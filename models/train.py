@@ -3,7 +3,7 @@
 
     python models/train.py real OUT_DIR            # tea-shoot polygons -> YOLO boxes, split by source
     python models/train.py fit --cfg models/yolov5n-cam-bifpn-ghost.yaml --data DIR/data.yaml \
-        --name NAME [--epochs 60] [--img 320] [--batch 16] [--project RUNS]
+        --name NAME [--epochs 60] [--img 320] [--batch 16] [--nbs 64] [--project RUNS]
     python models/train.py export RUNS/NAME/weights/best.pt models/NAME.onnx --img 320 --names shoot
 
 From scratch: no downloaded weights (``weights=''``), the yolov5 PyPI package's trainer on the
@@ -94,14 +94,38 @@ def fit(a):
 
     teabud_modules.register()
     import torch
-    from yolov5 import train
 
+    train = trainer(a.nbs)
     torch.set_num_threads(a.threads)
     train.run(
         cfg=str(Path(a.cfg).resolve()), data=str(Path(a.data).resolve()), hyp=str(HERE / "hyp.paper.yaml"),
         weights="", epochs=a.epochs, batch_size=a.batch, imgsz=a.img, device="cpu", workers=a.workers,
         project=a.project, name=a.name, exist_ok=True, seed=a.seed, noplots=False, patience=1000,
     )
+
+
+def trainer(nbs):
+    """The yolov5 trainer, with its nominal batch size set to ``nbs``.
+
+    The trainer hard-codes ``nbs = 64``: it accumulates gradients over 64 images before each
+    optimizer step. On 351 training images that is ~5 steps an epoch, far too few for a model
+    from random weights in the epochs a CPU affords; ``--nbs 16`` steps after every batch of 16.
+    There is no knob for it, so the module is re-executed with that one line changed."""
+    import types
+
+    from yolov5 import train
+
+    if nbs == 64:
+        return train
+    path = Path(train.__file__)
+    src = path.read_text()
+    line = "nbs = 64  # nominal batch size"
+    if line not in src:
+        raise SystemExit(f"{path}: no '{line}' line; this yolov5 version needs another --nbs patch")
+    mod = types.ModuleType("yolov5.train")
+    mod.__file__ = str(path)
+    exec(compile(src.replace(line, f"nbs = {nbs}  # teabud --nbs"), str(path), "exec"), mod.__dict__)
+    return mod
 
 
 def export(a):
@@ -143,6 +167,7 @@ def main():
     f.add_argument("--workers", type=int, default=2)
     f.add_argument("--threads", type=int, default=2)
     f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--nbs", type=int, default=64, help="nominal batch size: images per optimizer step")
     f.add_argument("--project", default=str(Path.home() / ".cache" / "teabud" / "runs"))
     e = sub.add_parser("export")
     e.add_argument("weights")

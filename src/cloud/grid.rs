@@ -194,6 +194,30 @@ impl CellGrid {
         }
     }
 
+    /// As [`CellGrid::for_each_candidate`], but only the candidates after point `i` in the
+    /// grid's cell order: asked for every point, each pair of points in neighbouring cells
+    /// is proposed exactly once (half the work of a symmetric graph built from both ends).
+    #[inline]
+    pub fn for_each_later_candidate(&self, i: usize, mut f: impl FnMut(u32, &Point)) {
+        let c = self.coords[i];
+        let after = self.slot[i] as usize + 1;
+        let [nx, ny, nz] = self.dims;
+        let x0 = c[0].saturating_sub(1) as usize;
+        let x1 = (c[0] as usize + 1).min(nx - 1);
+        for z in c[2].saturating_sub(1) as usize..=(c[2] as usize + 1).min(nz - 1) {
+            for y in c[1].saturating_sub(1) as usize..=(c[1] as usize + 1).min(ny - 1) {
+                let row = (z * ny + y) * nx;
+                let (s, e) = (
+                    (self.starts[row + x0] as usize).max(after),
+                    self.starts[row + x1 + 1] as usize,
+                );
+                for k in s..e {
+                    f(self.order[k], &self.sorted[k]);
+                }
+            }
+        }
+    }
+
     /// Number of points strictly within the radius of point `i` (itself included), counted
     /// up to `limit` (the count stops there: a filter only needs to know it is reached).
     #[inline]
@@ -221,6 +245,35 @@ impl CellGrid {
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn later_candidates_propose_each_neighbour_pair_once() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let points: Vec<Point> = (0..600)
+            .map(|_| [0, 1, 2].map(|_| rng.random_range(-0.01f32..0.01)))
+            .collect();
+        let r = 0.003;
+        let mut grid = CellGrid::new();
+        grid.build(&points, r);
+        let mut pairs = std::collections::BTreeSet::new();
+        for i in 0..points.len() {
+            grid.for_each_later_candidate(i, |j, q| {
+                assert_eq!(*q, points[j as usize]);
+                let key = (i.min(j as usize), i.max(j as usize));
+                assert!(i != j as usize && pairs.insert(key), "pair {key:?} twice");
+            });
+        }
+        for i in 0..points.len() {
+            grid.for_each_neighbor(i, |j| {
+                let j = j as usize;
+                assert!(
+                    i == j || pairs.contains(&(i.min(j), i.max(j))),
+                    "{i}-{j} missed"
+                );
+                true
+            });
+        }
+    }
 
     #[test]
     fn neighbours_equal_a_brute_force_search() {

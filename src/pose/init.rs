@@ -100,6 +100,9 @@ pub struct Geodesic {
     grid: crate::cloud::grid::CellGrid,
     offsets: Vec<u32>,
     edges: Vec<(u32, f32)>,
+    /// Build scratch: each edge once, and each row's fill position.
+    pairs: Vec<(u32, u32, f32)>,
+    cursor: Vec<u32>,
     dist: Vec<[f32; GEO_TIPS]>,
     heap: std::collections::BinaryHeap<std::cmp::Reverse<(u32, u32)>>,
 }
@@ -122,18 +125,36 @@ impl Geodesic {
     fn build(&mut self, cloud: &[Point]) {
         let r = GRAPH_RADIUS_M;
         self.grid.build(cloud, f64::from(r));
+        // Each pair once (`for_each_later_candidate`), counted into both rows' degrees, then
+        // scattered into the rows. Dijkstra's distances do not depend on the order of a
+        // row's edges, only on the set.
+        self.pairs.clear();
         self.offsets.clear();
-        self.edges.clear();
-        self.offsets.push(0);
+        self.offsets.resize(cloud.len() + 1, 0);
         for (i, p) in cloud.iter().enumerate() {
-            let edges = &mut self.edges;
-            self.grid.for_each_candidate(i, |j, q| {
+            let (pairs, offsets) = (&mut self.pairs, &mut self.offsets);
+            self.grid.for_each_later_candidate(i, |j, q| {
                 let d = dist2(p, q);
                 if d <= r * r && d > 0.0 {
-                    edges.push((j, d.sqrt()));
+                    pairs.push((i as u32, j, d.sqrt()));
+                    offsets[i + 1] += 1;
+                    offsets[j as usize + 1] += 1;
                 }
             });
-            self.offsets.push(self.edges.len() as u32);
+        }
+        for i in 0..cloud.len() {
+            self.offsets[i + 1] += self.offsets[i];
+        }
+        self.cursor.clear();
+        self.cursor.extend_from_slice(&self.offsets[..cloud.len()]);
+        self.edges.clear();
+        self.edges.resize(self.pairs.len() * 2, (0, 0.0));
+        for &(i, j, w) in &self.pairs {
+            for (a, b) in [(i, j), (j, i)] {
+                let at = &mut self.cursor[a as usize];
+                self.edges[*at as usize] = (b, w);
+                *at += 1;
+            }
         }
     }
 

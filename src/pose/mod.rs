@@ -212,7 +212,7 @@ pub struct PoseEstimator {
     cloud: Vec<Point>,
     searcher: Searcher,
     owners: Vec<u8>,
-    scratch: Vec<Point>,
+    refine: refine::RefineBuffers,
     geodesic: init::Geodesic,
     denoiser: crate::cloud::denoise::RayMedian,
     denoised: Vec<Point>,
@@ -350,8 +350,7 @@ impl PoseEstimator {
             paper,
             params.refine,
             params.viewpoint,
-            &mut self.owners,
-            &mut self.scratch,
+            &mut self.refine,
         );
         Fit {
             vertices,

@@ -50,6 +50,18 @@ const MIN_ELONGATION: f64 = 4.0;
 /// Largest tilt (degrees) the fit may apply to the searched Z; more means the fit is wrong.
 const MAX_TILT_DEG: f64 = 45.0;
 
+/// Buffers of the refinement, kept between clouds.
+#[derive(Debug, Default, Clone)]
+pub struct RefineBuffers {
+    /// Which element owns each point (the stem-line modes).
+    owners: Vec<u8>,
+    /// The stem's points of the current fit.
+    stem: Vec<Point>,
+    /// Offsets of the points near the stem's end ([`densest_ray`]).
+    near: Vec<Vector3<f64>>,
+    core: Vec<Vector3<f64>>,
+}
+
 /// Applies `mode` to the paper's pose of `vertices` on `cloud`.
 pub fn refine(
     cloud: &[Point],
@@ -57,15 +69,15 @@ pub fn refine(
     paper: Pose,
     mode: Refine,
     eye: [f64; 3],
-    owner_buf: &mut Vec<u8>,
-    stem_buf: &mut Vec<Point>,
+    bufs: &mut RefineBuffers,
 ) -> Pose {
     match mode {
         Refine::Off => return paper,
-        Refine::Junction => return junction(cloud, vertices, paper, Vector3::from(eye), stem_buf),
+        Refine::Junction => return junction(cloud, vertices, paper, Vector3::from(eye), bufs),
         _ => {}
     }
     let n = vertices.len() - 1;
+    let (owner_buf, stem_buf) = (&mut bufs.owners, &mut bufs.stem);
     owners(cloud, vertices, owner_buf);
     stem_buf.clear();
     let (v0, v1) = (vec3(&vertices[0]), vec3(&vertices[1]));
@@ -235,19 +247,30 @@ fn densest_ray(
     cloud: &[Point],
     from: Vector3<f64>,
     like: Vector3<f64>,
-    near: &mut Vec<Point>,
+    bufs: &mut RefineBuffers,
 ) -> Option<Vector3<f64>> {
     let cos_max = MAX_TILT_DEG.to_radians().cos();
     let reach = RAY_LENGTH_M.max(RAY_CANDIDATES_M.1);
+    // Offsets from `from`, once: the points within reach (whose directions are the
+    // candidates) and, of those, the ones near enough to lie in some cylinder (the only
+    // ones that can count; the others would add zeros). Both keep the cloud's order, so
+    // the sums are the same as over every point.
+    let cyl = RAY_LENGTH_M + RAY_RADIUS_M;
+    let (near, core) = (&mut bufs.near, &mut bufs.core);
     near.clear();
-    near.extend(
-        cloud
-            .iter()
-            .filter(|p| (vec3(p) - from).norm_squared() <= reach * reach),
-    );
+    core.clear();
+    for p in cloud {
+        let u = vec3(p) - from;
+        let d2 = u.norm_squared();
+        if d2 <= reach * reach {
+            near.push(u);
+            if d2 < cyl * cyl {
+                core.push(u);
+            }
+        }
+    }
     let mut best = (0.0f64, None);
-    for p in near.iter() {
-        let w = vec3(p) - from;
+    for w in near.iter() {
         let dist = w.norm();
         if !(RAY_CANDIDATES_M.0..=RAY_CANDIDATES_M.1).contains(&dist) {
             continue;
@@ -258,10 +281,9 @@ fn densest_ray(
         }
         // A smooth count (weight 1 on the axis, 0 at the radius), so that a point moved by
         // rounding does not flip the choice.
-        let count: f64 = near
+        let count: f64 = core
             .iter()
-            .map(|q| {
-                let u = vec3(q) - from;
+            .map(|u| {
                 let s = u.dot(&d);
                 let r2 = (u - d * s).norm_squared() / (RAY_RADIUS_M * RAY_RADIUS_M);
                 if s > 0.0 && s < RAY_LENGTH_M && r2 < 1.0 {
@@ -284,16 +306,17 @@ fn junction(
     vertices: &[Point],
     paper: Pose,
     eye: Vector3<f64>,
-    stem_buf: &mut Vec<Point>,
+    bufs: &mut RefineBuffers,
 ) -> Pose {
     let v0 = vec3(&vertices[0]);
     let mut base = vec3(&vertices[1]);
     let mut dir = paper.z();
     // The stem's direction from its end first: v0 may sit off the stem, and a line started
     // towards it would follow it.
-    if let Some(d) = densest_ray(cloud, base, dir, stem_buf) {
+    if let Some(d) = densest_ray(cloud, base, dir, bufs) {
         dir = d;
     }
+    let stem_buf = &mut bufs.stem;
     // Re-select the stem's points around the current line and refit, three times.
     for _ in 0..3 {
         let top = (v0 - base).dot(&dir) - BELOW_V0_M;
