@@ -104,7 +104,7 @@ pub struct Geodesic {
     pairs: Vec<(u32, u32, f32)>,
     cursor: Vec<u32>,
     dist: Vec<[f32; GEO_TIPS]>,
-    heap: std::collections::BinaryHeap<std::cmp::Reverse<(u32, u32)>>,
+    heap: NodeHeap,
 }
 
 /// A hash of every coordinate's bits (FNV-1a over 32-bit words): tells a cloud from another.
@@ -163,15 +163,10 @@ impl Geodesic {
         for d in self.dist.iter_mut() {
             d[slot] = f32::INFINITY;
         }
-        self.heap.clear();
+        self.heap.reset(self.dist.len());
         self.dist[src as usize][slot] = 0.0;
-        // Non-negative f32 order like their bit patterns.
-        self.heap.push(std::cmp::Reverse((0f32.to_bits(), src)));
-        while let Some(std::cmp::Reverse((db, u))) = self.heap.pop() {
-            let du = f32::from_bits(db);
-            if du > self.dist[u as usize][slot] {
-                continue;
-            }
+        self.heap.push_or_decrease(src, 0.0);
+        while let Some((du, u)) = self.heap.pop() {
             let (a, b) = (
                 self.offsets[u as usize] as usize,
                 self.offsets[u as usize + 1] as usize,
@@ -181,7 +176,7 @@ impl Geodesic {
                 let nd = du + w;
                 if nd < self.dist[v as usize][slot] {
                     self.dist[v as usize][slot] = nd;
-                    self.heap.push(std::cmp::Reverse((nd.to_bits(), v)));
+                    self.heap.push_or_decrease(v, nd);
                 }
             }
         }
@@ -286,6 +281,92 @@ impl Geodesic {
         let _ = v.push(v0);
         v.extend(tips.iter().copied());
         Some(v)
+    }
+}
+
+/// Dijkstra's queue: a binary min-heap of nodes with decrease-key (each node at most once,
+/// so a run pops each reached node exactly once). Ordered by (distance, node): non-negative
+/// f32 distances order like their bits, so a key is one u64 and ties go to the lower index.
+#[derive(Debug, Default, Clone)]
+struct NodeHeap {
+    keys: Vec<u64>,
+    /// Position of each node in `keys`, or `u32::MAX` when not queued.
+    pos: Vec<u32>,
+}
+
+impl NodeHeap {
+    fn reset(&mut self, nodes: usize) {
+        self.keys.clear();
+        self.pos.clear();
+        self.pos.resize(nodes, u32::MAX);
+    }
+
+    fn key(dist: f32, node: u32) -> u64 {
+        (u64::from(dist.to_bits()) << 32) | u64::from(node)
+    }
+
+    /// Queues `node` at `dist`, or lowers its queued distance to `dist` (never raises it).
+    fn push_or_decrease(&mut self, node: u32, dist: f32) {
+        let key = Self::key(dist, node);
+        let at = match self.pos[node as usize] {
+            u32::MAX => {
+                self.keys.push(key);
+                self.keys.len() - 1
+            }
+            p => p as usize,
+        };
+        self.sift_up(at, key);
+    }
+
+    fn pop(&mut self) -> Option<(f32, u32)> {
+        let top = *self.keys.first()?;
+        let last = self.keys.pop().expect("non-empty");
+        self.pos[(top & 0xffff_ffff) as usize] = u32::MAX;
+        if !self.keys.is_empty() {
+            self.sift_down(0, last);
+        }
+        Some((
+            f32::from_bits((top >> 32) as u32),
+            (top & 0xffff_ffff) as u32,
+        ))
+    }
+
+    fn place(&mut self, at: usize, key: u64) {
+        self.keys[at] = key;
+        self.pos[(key & 0xffff_ffff) as usize] = at as u32;
+    }
+
+    fn sift_up(&mut self, mut at: usize, key: u64) {
+        while at > 0 {
+            let parent = (at - 1) / 2;
+            if self.keys[parent] <= key {
+                break;
+            }
+            self.place(at, self.keys[parent]);
+            at = parent;
+        }
+        self.place(at, key);
+    }
+
+    fn sift_down(&mut self, mut at: usize, key: u64) {
+        let n = self.keys.len();
+        loop {
+            let l = 2 * at + 1;
+            if l >= n {
+                break;
+            }
+            let c = if l + 1 < n && self.keys[l + 1] < self.keys[l] {
+                l + 1
+            } else {
+                l
+            };
+            if self.keys[c] >= key {
+                break;
+            }
+            self.place(at, self.keys[c]);
+            at = c;
+        }
+        self.place(at, key);
     }
 }
 
@@ -401,4 +482,36 @@ fn nearest_free(cloud: &[Point], taken: &[u32], target: &Point) -> u32 {
         }
     }
     best.1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn node_heap_pops_each_node_once_in_distance_order() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut heap = NodeHeap::default();
+        for round in 0..20 {
+            let nodes = 1 + round * 13;
+            heap.reset(nodes);
+            let mut best = vec![f32::INFINITY; nodes];
+            for _ in 0..nodes * 3 {
+                let v = rng.random_range(0..nodes);
+                let d = rng.random_range(0.0f32..1.0);
+                if d < best[v] {
+                    best[v] = d;
+                    heap.push_or_decrease(v as u32, d);
+                }
+            }
+            let mut want: Vec<(f32, u32)> = (0..nodes as u32)
+                .filter(|&v| best[v as usize].is_finite())
+                .map(|v| (best[v as usize], v))
+                .collect();
+            want.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            let got: Vec<(f32, u32)> = std::iter::from_fn(|| heap.pop()).collect();
+            assert_eq!(got, want, "round {round}");
+        }
+    }
 }
