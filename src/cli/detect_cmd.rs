@@ -1,11 +1,11 @@
-//! `teabud detect MODEL.onnx IMAGE.png`: one image through a YOLO model.
+//! `teabud detect MODEL.onnx IMAGE`: one image (PNG or JPEG) through a YOLO model.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
 use teabud::detect::{DecodeParams, Detections, Detector, Model};
-use teabud::source::image::{read_rgb_png, write_rgb_png};
+use teabud::source::image::{read_rgb_image, write_rgb_png};
 
 use super::draw::Canvas;
 
@@ -13,7 +13,7 @@ use super::draw::Canvas;
 pub struct DetectCmd {
     /// The model (ONNX, exported by ultralytics' yolov5 or ultralytics packages).
     model: PathBuf,
-    /// The image (8-bit RGB PNG).
+    /// The image: 8-bit RGB PNG, or JPEG.
     image: PathBuf,
     /// Confidence threshold.
     #[arg(long, default_value_t = DecodeParams::default().confidence)]
@@ -61,7 +61,7 @@ impl DetectCmd {
         };
         set_threads(self.threads)?;
         let model = Model::load(&self.model, size, None)?;
-        let (w, h, rgb) = read_rgb_png(&self.image)?;
+        let (w, h, rgb) = read_rgb_image(&self.image)?;
         let mut detector = Detector::new(model);
         let params = DecodeParams {
             confidence: self.conf,

@@ -1,5 +1,6 @@
 //! PNG files of the frame formats: 16-bit depth (raw depth units, as librealsense and
-//! the directory recording format store it) and 8-bit RGB pictures.
+//! the directory recording format store it) and 8-bit RGB pictures; JPEG photos read for
+//! the detector ([`read_rgb_image`]).
 
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -18,6 +19,14 @@ pub enum ImageError {
     /// Not a PNG, truncated, or corrupt.
     #[error("{path}: not a readable PNG: {message}")]
     Decode {
+        /// The file.
+        path: PathBuf,
+        /// What the decoder says.
+        message: String,
+    },
+    /// Not a JPEG, truncated, corrupt, or not 8-bit colour / greyscale.
+    #[error("{path}: not a readable JPEG: {message}")]
+    Jpeg {
         /// The file.
         path: PathBuf,
         /// What the decoder says.
@@ -157,6 +166,40 @@ pub fn read_rgb_png(path: impl AsRef<Path>) -> Result<(u32, u32, Vec<u8>), Image
     })
 }
 
+/// Reads an 8-bit colour picture, PNG (as [`read_rgb_png`]) or JPEG (baseline or
+/// progressive; greyscale is expanded to RGB), told apart by the file's first bytes.
+pub fn read_rgb_image(path: impl AsRef<Path>) -> Result<(u32, u32, Vec<u8>), ImageError> {
+    let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|source| ImageError::Io {
+        path: path.into(),
+        source,
+    })?;
+    if !bytes.starts_with(&[0xff, 0xd8]) {
+        return read_rgb_png(path);
+    }
+    let jpeg = |message: String| ImageError::Jpeg {
+        path: path.into(),
+        message,
+    };
+    let mut dec = jpeg_decoder::Decoder::new(&bytes[..]);
+    let pixels = dec.decode().map_err(|e| jpeg(e.to_string()))?;
+    let info = dec.info().ok_or_else(|| jpeg("no image header".into()))?;
+    let rgb = match info.pixel_format {
+        jpeg_decoder::PixelFormat::RGB24 => pixels,
+        jpeg_decoder::PixelFormat::L8 => pixels.iter().flat_map(|&l| [l, l, l]).collect(),
+        other => {
+            return Err(jpeg(format!(
+                "{other:?} pixels (8-bit RGB or greyscale only)"
+            )));
+        }
+    };
+    let (w, h) = (u32::from(info.width), u32::from(info.height));
+    if rgb.len() != w as usize * h as usize * 3 {
+        return Err(jpeg(format!("{} bytes for {w} x {h} pixels", rgb.len())));
+    }
+    Ok((w, h, rgb))
+}
+
 /// The picture of a depth frame: [`colorize_depth`] over the 2nd to 98th percentile of its
 /// valid depth, so near and far outliers do not wash it out.
 pub fn depth_preview(depth: &[u16]) -> Vec<[u8; 3]> {
@@ -264,6 +307,49 @@ pub fn colorize_depth(depth: &[u16], near: u16, far: u16) -> Vec<[u8; 3]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn colour_pictures_read_as_png_or_jpeg_and_bad_jpegs_are_named() {
+        let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+        for name in ["two_blocks_16x8.jpg", "two_blocks_grey_16x8.jpg"] {
+            let (w, h, rgb) = read_rgb_image(fixtures.join(name)).unwrap();
+            assert_eq!((w, h, rgb.len()), (16, 8, 16 * 8 * 3), "{name}");
+            // Left block red (200, 40, 40), right block blue, in JPEG's tolerance; the grey
+            // file is their luma on every channel.
+            let px = |x: usize, y: usize| &rgb[(y * 16 + x) * 3..][..3];
+            let grey = name.contains("grey");
+            let (left, right) = if grey {
+                ([88; 3], [57; 3])
+            } else {
+                ([200, 40, 40], [40, 40, 200])
+            };
+            for y in 0..8 {
+                for (x, want) in [(1, left), (14, right)] {
+                    let got = px(x, y);
+                    assert!(
+                        got.iter().zip(want).all(|(&g, w)| g.abs_diff(w) <= 6),
+                        "{name} ({x}, {y}): {got:?} against {want:?}"
+                    );
+                }
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("c.png");
+        write_rgb_png(&png, 2, 1, &[[1, 2, 3], [4, 5, 6]]).unwrap();
+        assert_eq!(
+            read_rgb_image(&png).unwrap(),
+            (2, 1, vec![1, 2, 3, 4, 5, 6])
+        );
+        let bytes = std::fs::read(fixtures.join("two_blocks_16x8.jpg")).unwrap();
+        let cut = dir.path().join("cut.jpg");
+        std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+        let e = read_rgb_image(&cut).unwrap_err().to_string();
+        assert!(e.contains("cut.jpg") && e.contains("JPEG"), "{e}");
+        let e = read_rgb_image(dir.path().join("none.jpg"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("none.jpg"), "{e}");
+    }
 
     #[test]
     fn depth_round_trip_and_errors_name_the_file() {
