@@ -172,35 +172,14 @@ impl CellGrid {
     }
 
     /// Calls `f` with the input index and coordinates of every point in the 27 cells around
-    /// point `i` (itself included): a superset of its neighbours within the radius, for
-    /// callers with their own distance test.
-    #[inline]
-    pub fn for_each_candidate(&self, i: usize, mut f: impl FnMut(u32, &Point)) {
-        let c = self.coords[i];
-        let [nx, ny, nz] = self.dims;
-        let x0 = c[0].saturating_sub(1) as usize;
-        let x1 = (c[0] as usize + 1).min(nx - 1);
-        for z in c[2].saturating_sub(1) as usize..=(c[2] as usize + 1).min(nz - 1) {
-            for y in c[1].saturating_sub(1) as usize..=(c[1] as usize + 1).min(ny - 1) {
-                let row = (z * ny + y) * nx;
-                let (s, e) = (
-                    self.starts[row + x0] as usize,
-                    self.starts[row + x1 + 1] as usize,
-                );
-                for k in s..e {
-                    f(self.order[k], &self.sorted[k]);
-                }
-            }
-        }
-    }
-
-    /// As [`CellGrid::for_each_candidate`], but only the candidates after point `i` in the
-    /// grid's cell order: asked for every point, each pair of points in neighbouring cells
-    /// is proposed exactly once (half the work of a symmetric graph built from both ends).
+    /// point `i` that comes after it in the grid's cell order: a superset of its later
+    /// neighbours within the radius, for callers with their own distance test. Asked for
+    /// every point, each pair of points in neighbouring cells is proposed exactly once (half
+    /// the work of a symmetric graph built from both ends).
     #[inline]
     pub fn for_each_later_candidate(&self, i: usize, mut f: impl FnMut(u32, &Point)) {
+        let first = self.slot[i] as usize + 1;
         let c = self.coords[i];
-        let after = self.slot[i] as usize + 1;
         let [nx, ny, nz] = self.dims;
         let x0 = c[0].saturating_sub(1) as usize;
         let x1 = (c[0] as usize + 1).min(nx - 1);
@@ -208,7 +187,7 @@ impl CellGrid {
             for y in c[1].saturating_sub(1) as usize..=(c[1] as usize + 1).min(ny - 1) {
                 let row = (z * ny + y) * nx;
                 let (s, e) = (
-                    (self.starts[row + x0] as usize).max(after),
+                    (self.starts[row + x0] as usize).max(first),
                     self.starts[row + x1 + 1] as usize,
                 );
                 for k in s..e {
