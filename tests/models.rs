@@ -49,3 +49,91 @@ fn the_sim_model_finds_the_buds_of_the_sample() {
         "{detections} detections for {total} buds"
     );
 }
+
+/// The real tea canopy photos (`../shared/datasets/tea-shoot/train`, not in the repository):
+/// `TEABUD_TEA_SHOOT`, or found next to the checkout. CI sets the variable; without it and
+/// without the data set nearby the test says so and passes.
+fn tea_shoot() -> Option<std::path::PathBuf> {
+    if let Some(dir) = std::env::var_os("TEABUD_TEA_SHOOT") {
+        let dir = std::path::PathBuf::from(dir);
+        assert!(
+            dir.join("images").is_dir(),
+            "TEABUD_TEA_SHOOT={}: no images/ there",
+            dir.display()
+        );
+        return Some(dir);
+    }
+    let near = root().join("../shared/datasets/tea-shoot/train");
+    near.join("images").is_dir().then_some(near)
+}
+
+/// Boxes (pixels) of a tea-shoot label file: the extents of its polygons.
+fn polygon_boxes(path: &Path, w: f32, h: f32) -> Vec<[f32; 4]> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .filter_map(|line| {
+            let v: Vec<f32> = line
+                .split_whitespace()
+                .skip(1)
+                .map(|x| x.parse().unwrap())
+                .collect();
+            (v.len() >= 6).then(|| {
+                let xs = v.iter().step_by(2).map(|x| x.clamp(0.0, 1.0) * w);
+                let ys = v.iter().skip(1).step_by(2).map(|y| y.clamp(0.0, 1.0) * h);
+                let (x0, x1) = xs.fold((f32::MAX, f32::MIN), |a, x| (a.0.min(x), a.1.max(x)));
+                let (y0, y1) = ys.fold((f32::MAX, f32::MIN), |a, y| (a.0.min(y), a.1.max(y)));
+                [x0, y0, x1, y1]
+            })
+        })
+        .collect()
+}
+
+/// Least recall and precision (IoU 0.5, confidence 0.25) of the field model on every 4th
+/// validation photo: below what it measured (models/yolov5n-cbg-field.md), above chance.
+const RECALL_FLOOR: f64 = 0.08;
+const PRECISION_FLOOR: f64 = 0.12;
+
+/// The field model finds tea shoots in real canopy photos of the validation split (source
+/// crops it never saw in training: `tests/fixtures/tea_shoot_val.txt`, the split of
+/// `models/train.py real`).
+#[test]
+fn the_field_model_finds_shoots_in_real_photos_it_never_saw() {
+    let Some(data) = tea_shoot() else {
+        eprintln!("tea-shoot data set not found (set TEABUD_TEA_SHOOT): not checked");
+        return;
+    };
+    let mut d = detector("yolov5n-cbg-field.onnx");
+    assert_eq!(d.model().names(), ["shoot"]);
+    let list = std::fs::read_to_string(root().join("tests/fixtures/tea_shoot_val.txt")).unwrap();
+    let (mut found, mut total, mut detections, mut hits) = (0, 0, 0, 0);
+    let mut dets = Detections::new();
+    for name in list.lines().step_by(4) {
+        let (w, h, rgb) =
+            teabud::source::image::read_rgb_image(data.join("images").join(name)).unwrap();
+        d.detect(&rgb, [w, h], &DecodeParams::default(), &mut dets)
+            .unwrap();
+        let label = data
+            .join("labels")
+            .join(Path::new(name).with_extension("txt"));
+        let truth = polygon_boxes(&label, w as f32, h as f32);
+        let iou = teabud::detect::decode::iou;
+        total += truth.len();
+        found += truth
+            .iter()
+            .filter(|t| dets.iter().any(|x| iou(&x.bbox, t) >= 0.5))
+            .count();
+        detections += dets.len();
+        hits += dets
+            .iter()
+            .filter(|x| truth.iter().any(|t| iou(&x.bbox, t) >= 0.5))
+            .count();
+    }
+    let recall = found as f64 / total as f64;
+    let precision = hits as f64 / detections.max(1) as f64;
+    eprintln!("{found} of {total} shoots found, {hits} of {detections} detections right");
+    assert!(
+        recall >= RECALL_FLOOR && precision >= PRECISION_FLOOR,
+        "recall {recall:.2} ({found} of {total}), precision {precision:.2} ({hits} of {detections})"
+    );
+}
