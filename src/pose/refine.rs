@@ -21,7 +21,7 @@ use nalgebra::Vector3;
 use super::frame::Pose;
 use super::loss::owners;
 use super::pca::principal_axes;
-use crate::cloud::Point;
+use crate::cloud::{Point, dist2};
 
 /// Refinement after the search.
 #[derive(
@@ -60,6 +60,7 @@ pub struct RefineBuffers {
     /// Offsets of the points near the stem's end ([`densest_ray`]).
     near: Vec<Vector3<f64>>,
     core: Vec<Vector3<f64>>,
+    heights: Vec<(f64, u32)>,
 }
 
 /// Applies `mode` to the paper's pose of `vertices` on `cloud`.
@@ -200,11 +201,18 @@ const OFF_STEM_M: f64 = 0.003;
 const LATERAL_RAY_WEIGHT: f64 = 0.25;
 /// The stem line is fitted to points at least this far below v0.
 const BELOW_V0_M: f64 = 0.002;
-/// The bifurcation height is this low quantile of the off-stem points' heights...
+/// The bifurcation height is this low quantile of the off-stem points' heights (the rank
+/// counted among all off-stem points, the points counted only if supported, see below)...
 const JUNCTION_QUANTILE: f64 = 0.05;
 /// ...less this: off-stem points start a little above the bifurcation (the bud and the
-/// petiole need a few millimetres to leave the 3 mm band; measured best 2.5-3 mm).
-const JUNCTION_BIAS_M: f64 = 0.00275;
+/// petiole need a few millimetres to leave the 3 mm band; measured best 4-5 mm).
+const JUNCTION_BIAS_M: f64 = 0.0045;
+/// An off-stem point counts for the bifurcation only with at least this many cloud points
+/// (itself included) within this radius: isolated strays below the junction (flying pixels,
+/// noise) otherwise set the low quantile. Measured on the tuning clouds: 92.4 -> 93.6 %
+/// correct at 1 mm noise, 88.0 -> 90.0 % at 2 mm (3-5 mm and 3-8 points all within 0.4).
+const JUNCTION_NEIGHBOUR_RADIUS_M: f32 = 0.004;
+const JUNCTION_NEIGHBOURS: usize = 5;
 
 /// Depth noise of a D4xx lies along the viewing ray and is several times the lateral error,
 /// so the stem line is fitted with the ray component of the spread shrunk by this factor
@@ -343,29 +351,40 @@ fn junction(
     // quantile robust to stray points, mark the bifurcation.
     let ray = (base - eye).normalize();
     let lateral = |u: Vector3<f64>| (u - ray * ((1.0 - LATERAL_RAY_WEIGHT) * u.dot(&ray))).norm();
-    let mut lo = [f64::INFINITY; 64];
-    let mut count = 0usize;
-    for p in cloud {
+    let heights = &mut bufs.heights;
+    heights.clear();
+    for (i, p) in cloud.iter().enumerate() {
         let w = vec3(p) - base;
         let s = w.dot(&dir);
         if s > 0.0 && lateral(w - dir * s) > OFF_STEM_M {
-            count += 1;
-            // Keep the 64 smallest heights without sorting the whole cloud.
-            if s < lo[63] {
-                let mut i = 63;
-                while i > 0 && lo[i - 1] > s {
-                    lo[i] = lo[i - 1];
-                    i -= 1;
-                }
-                lo[i] = s;
-            }
+            heights.push((s, i as u32));
         }
     }
+    let count = heights.len();
+    // A stray point (a flying pixel, a speck of noise) must not mark the bifurcation: only
+    // points with neighbours count. Checked lazily, for the lowest points only.
+    let r2 = JUNCTION_NEIGHBOUR_RADIUS_M * JUNCTION_NEIGHBOUR_RADIUS_M;
+    let supported = |i: u32| {
+        let q = &cloud[i as usize];
+        cloud.iter().filter(|p| dist2(p, q) < r2).count() >= JUNCTION_NEIGHBOURS
+    };
     let origin = if count >= MIN_STEM_POINTS {
         let rank = ((count as f64 * JUNCTION_QUANTILE) as usize)
             .min(63)
             .min(count - 1);
-        base + dir * (lo[rank] - JUNCTION_BIAS_M)
+        heights.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut k = 0;
+        let mut h = heights[rank].0;
+        for &(s, i) in heights.iter() {
+            if supported(i) {
+                if k == rank {
+                    h = s;
+                    break;
+                }
+                k += 1;
+            }
+        }
+        base + dir * (h - JUNCTION_BIAS_M)
     } else {
         base + dir * (v0 - base).dot(&dir)
     };
