@@ -148,13 +148,20 @@ fn loss_fast_v0(b: Bencher) {
     fast_eval(b, 0);
 }
 
-/// Candidate evaluations with vertex `q` moving, through the incremental evaluator.
-fn fast_eval(b: Bencher, q: usize) {
+/// The incremental evaluator prepared for vertex `q` moving on the first benchmark cloud,
+/// and the candidates to try.
+fn prepared(q: usize) -> (LossEvaluator, Vec<Point>) {
     let cs = clouds();
     let c = &cs[0].1;
     let (verts, cands) = candidates(c);
     let mut ev = LossEvaluator::new();
     ev.prepare(c, &verts, q);
+    (ev, cands)
+}
+
+/// Candidate evaluations with vertex `q` moving, through the incremental evaluator.
+fn fast_eval(b: Bencher, q: usize) {
+    let (ev, cands) = prepared(q);
     let mut j = 0;
     b.bench_local(|| {
         j = (j + 1) % cands.len();
@@ -175,12 +182,9 @@ fn loss_batch8_v0(b: Bencher) {
     batch_eval(b, 0);
 }
 
+/// Batches of eight candidates with vertex `q` moving, through `eval_batch`.
 fn batch_eval(b: Bencher, q: usize) {
-    let cs = clouds();
-    let c = &cs[0].1;
-    let (verts, cands) = candidates(c);
-    let mut ev = LossEvaluator::new();
-    ev.prepare(c, &verts, q);
+    let (ev, cands) = prepared(q);
     let mut out = [0f64; teabud::pose::loss::BATCH];
     let mut j = 0;
     b.bench_local(|| {

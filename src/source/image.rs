@@ -158,7 +158,11 @@ pub fn read_depth_png(path: impl AsRef<Path>) -> Result<DepthImage, ImageError> 
 /// Reads an 8-bit RGB (or RGBA, alpha dropped) PNG.
 pub fn read_rgb_png(path: impl AsRef<Path>) -> Result<(u32, u32, Vec<u8>), ImageError> {
     let path = path.as_ref();
-    let png = read_png(path)?;
+    rgb_of_png(path, read_png(path)?)
+}
+
+/// The 8-bit RGB samples of a decoded PNG of `path`, or the error naming its format.
+fn rgb_of_png(path: &Path, png: DecodedPng) -> Result<(u32, u32, Vec<u8>), ImageError> {
     let (color, bits) = (png.color, png.bits);
     png.into_rgb().ok_or_else(|| ImageError::Decode {
         path: path.into(),
@@ -175,7 +179,12 @@ pub fn read_rgb_image(path: impl AsRef<Path>) -> Result<(u32, u32, Vec<u8>), Ima
         source,
     })?;
     if !bytes.starts_with(&[0xff, 0xd8]) {
-        return read_rgb_png(path);
+        let png =
+            decode_png(std::io::Cursor::new(&bytes)).map_err(|message| ImageError::Decode {
+                path: path.into(),
+                message,
+            })?;
+        return rgb_of_png(path, png);
     }
     let jpeg = |message: String| ImageError::Jpeg {
         path: path.into(),
