@@ -105,6 +105,12 @@ pub struct Geodesic {
     cursor: Vec<u32>,
     dist: Vec<[f32; GEO_TIPS]>,
     heap: NodeHeap,
+    /// Distances of the runs already made on the built graph, by source: the hypotheses'
+    /// starts on one cloud often share sources (the unrooted start's tips are usually the
+    /// rooted one's), and a run from the same source gives the same distances.
+    runs: Vec<(u32, Vec<f32>)>,
+    /// How many entries of `runs` belong to the built graph (the rest are spare buffers).
+    runs_valid: usize,
 }
 
 /// A hash of every coordinate's bits (FNV-1a over 32-bit words): tells a cloud from another.
@@ -158,8 +164,27 @@ impl Geodesic {
         }
     }
 
-    /// Dijkstra from `src` into slot `slot` of `dist` (infinity where unreachable).
+    /// Dijkstra from `src` into slot `slot` of `dist` (infinity where unreachable), or a copy
+    /// of an earlier run from `src` on the same graph.
     fn run(&mut self, src: u32, slot: usize) {
+        if let Some((_, done)) = self.runs[..self.runs_valid].iter().find(|r| r.0 == src) {
+            for (d, &x) in self.dist.iter_mut().zip(done) {
+                d[slot] = x;
+            }
+            return;
+        }
+        self.dijkstra(src, slot);
+        if self.runs_valid == self.runs.len() {
+            self.runs.push((src, Vec::new()));
+        }
+        let (s, keep) = &mut self.runs[self.runs_valid];
+        *s = src;
+        keep.clear();
+        keep.extend(self.dist.iter().map(|d| d[slot]));
+        self.runs_valid += 1;
+    }
+
+    fn dijkstra(&mut self, src: u32, slot: usize) {
         for d in self.dist.iter_mut() {
             d[slot] = f32::INFINITY;
         }
@@ -197,6 +222,7 @@ impl Geodesic {
         if self.built != Some(print) {
             self.build(cloud);
             self.built = Some(print);
+            self.runs_valid = 0;
         }
         self.dist.clear();
         self.dist.resize(cloud.len(), [f32::INFINITY; GEO_TIPS]);

@@ -344,7 +344,7 @@ impl PoseEstimator {
             refine::stem_first(cloud, &mut vertices, up, weight, &mut self.owners);
         }
         let paper = Pose::from_vertices(&vertices).unwrap_or(est.pose);
-        let pose = refine::refine(
+        let mut pose = refine::refine(
             cloud,
             &vertices,
             paper,
@@ -352,11 +352,53 @@ impl PoseEstimator {
             params.viewpoint,
             &mut self.refine,
         );
+        if start != init::Init::Paper && params.refine == refine::Refine::Junction {
+            self.other_stems(cloud, params, &mut vertices, &mut pose);
+        }
         Fit {
             vertices,
             loss: best.loss,
             stop,
             pose,
+        }
+    }
+
+    /// The stem choice (`refine::stem_first`: thinness and the up prior) is a guess. When the
+    /// cloud does not confidently support the refined pose, each other arm is tried as the
+    /// stem, refined, and kept if the cloud supports it better ([`refine::stem_support`]).
+    /// Measured on the tuning sets: 93.6 -> 94.4 % correct at 1 mm, 90.0 % at 2 mm either
+    /// way (trying them always as well: 94.6 %, for two more refinements on every cloud).
+    fn other_stems(
+        &mut self,
+        cloud: &[Point],
+        params: &PoseParams,
+        vertices: &mut heapless::Vec<Point, MAX_VERTICES>,
+        pose: &mut Pose,
+    ) {
+        let mut support = refine::stem_support(cloud, pose, params.up);
+        if support >= CONFIDENT_STEM_SUPPORT {
+            return;
+        }
+        let chosen = vertices.clone();
+        for j in 2..chosen.len() {
+            let mut alt = chosen.clone();
+            alt.swap(1, j);
+            refine::bud_first(&mut alt);
+            let Some(paper) = Pose::from_vertices(&alt) else {
+                continue;
+            };
+            let p = refine::refine(
+                cloud,
+                &alt,
+                paper,
+                params.refine,
+                params.viewpoint,
+                &mut self.refine,
+            );
+            let s = refine::stem_support(cloud, &p, params.up);
+            if s > support {
+                (support, *pose, *vertices) = (s, p, alt);
+            }
         }
     }
 

@@ -57,9 +57,11 @@ pub struct RefineBuffers {
     owners: Vec<u8>,
     /// The stem's points of the current fit.
     stem: Vec<Point>,
-    /// Offsets of the points near the stem's end ([`densest_ray`]).
+    /// Offsets of the points near the stem's end ([`densest_ray`]): the candidates', and
+    /// the ones that can lie in a cylinder as columns (x, y, z) for a vectorised count.
     near: Vec<Vector3<f64>>,
-    core: Vec<Vector3<f64>>,
+    core: [Vec<f64>; 3],
+    dirs: Vec<Vector3<f64>>,
     heights: Vec<(f64, u32)>,
 }
 
@@ -176,7 +178,7 @@ pub fn stem_first(
 /// on which side of the frame the leaf lies (measured: X has the true sign in 80 % of the
 /// correct poses, against 16 % in the order the search left them; a thickness cue on top
 /// gained under 2 points).
-fn bud_first(vertices: &mut [Point]) {
+pub(crate) fn bud_first(vertices: &mut [Point]) {
     let v0 = vec3(&vertices[0]);
     let z = v0 - vec3(&vertices[1]);
     let cos = |v: &Point| {
@@ -247,6 +249,8 @@ fn ray_weighted_axis(
 const RAY_RADIUS_M: f64 = 0.002;
 const RAY_LENGTH_M: f64 = 0.016;
 const RAY_CANDIDATES_M: (f64, f64) = (0.004, 0.020);
+/// Candidate directions counted together in [`densest_ray`].
+const RAY_LANES: usize = 4;
 
 /// The direction from `from` along which the cloud is densest within a thin cylinder: the
 /// stem leaving its end. Candidates are the directions to the points 4-20 mm away within
@@ -266,43 +270,57 @@ fn densest_ray(
     let cyl = RAY_LENGTH_M + RAY_RADIUS_M;
     let (near, core) = (&mut bufs.near, &mut bufs.core);
     near.clear();
-    core.clear();
+    core.iter_mut().for_each(Vec::clear);
     for p in cloud {
         let u = vec3(p) - from;
         let d2 = u.norm_squared();
         if d2 <= reach * reach {
             near.push(u);
             if d2 < cyl * cyl {
-                core.push(u);
+                for (c, x) in core.iter_mut().zip(u.iter()) {
+                    c.push(*x);
+                }
             }
         }
     }
-    let mut best = (0.0f64, None);
+    // The candidate directions, in the cloud's order.
+    let dirs = &mut bufs.dirs;
+    dirs.clear();
     for w in near.iter() {
         let dist = w.norm();
         if !(RAY_CANDIDATES_M.0..=RAY_CANDIDATES_M.1).contains(&dist) {
             continue;
         }
         let d = w / dist;
-        if d.dot(&like) < cos_max {
-            continue;
+        if d.dot(&like) >= cos_max {
+            dirs.push(d);
         }
-        // A smooth count (weight 1 on the axis, 0 at the radius), so that a point moved by
-        // rounding does not flip the choice.
-        let count: f64 = core
-            .iter()
-            .map(|u| {
-                let s = u.dot(&d);
-                let r2 = (u - d * s).norm_squared() / (RAY_RADIUS_M * RAY_RADIUS_M);
-                if s > 0.0 && s < RAY_LENGTH_M && r2 < 1.0 {
-                    1.0 - r2
-                } else {
-                    0.0
-                }
-            })
-            .sum();
-        if count > best.0 {
-            best = (count, Some(d));
+    }
+    // A smooth count per direction (weight 1 on the axis, 0 at the radius), so that a point
+    // moved by rounding does not flip the choice. Directions go in lanes of RAY_LANES, each
+    // lane summing its points in the cloud's order with nalgebra's arithmetic (`u.dot(d)`,
+    // `(u - d s)^2`) written out: the same sums bit for bit, but vectorised across lanes.
+    let [cx, cy, cz] = &*core;
+    let mut best = (0.0f64, None);
+    for chunk in dirs.chunks(RAY_LANES) {
+        let lane = |c: usize| chunk[c.min(chunk.len() - 1)];
+        let dx: [f64; RAY_LANES] = std::array::from_fn(|c| lane(c).x);
+        let dy: [f64; RAY_LANES] = std::array::from_fn(|c| lane(c).y);
+        let dz: [f64; RAY_LANES] = std::array::from_fn(|c| lane(c).z);
+        let mut count = [0.0f64; RAY_LANES];
+        for ((&ux, &uy), &uz) in cx.iter().zip(cy).zip(cz) {
+            for c in 0..RAY_LANES {
+                let s = ux * dx[c] + uy * dy[c] + uz * dz[c];
+                let (px, py, pz) = (ux - dx[c] * s, uy - dy[c] * s, uz - dz[c] * s);
+                let r2 = (px * px + py * py + pz * pz) / (RAY_RADIUS_M * RAY_RADIUS_M);
+                let inside = (s > 0.0) & (s < RAY_LENGTH_M) & (r2 < 1.0);
+                count[c] += if inside { 1.0 - r2 } else { 0.0 };
+            }
+        }
+        for (d, &n) in chunk.iter().zip(&count) {
+            if n > best.0 {
+                best = (n, Some(*d));
+            }
         }
     }
     best.1
