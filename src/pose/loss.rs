@@ -338,23 +338,6 @@ pub struct LossEvaluator {
     pts: Vec<Point>,
     other_v: Vec<(f32, u8)>,
     other_e: Vec<(f32, u8)>,
-    /// Per-point distances kept between calls on one cloud ([`DistanceCache`]).
-    cache: DistanceCache,
-}
-
-/// Squared distances of every point to every vertex and edge of the last vertex set
-/// prepared on a cloud. The search moves one vertex at a time, so a turn recomputes only
-/// the columns of the vertices (and their edges) that moved since: the same f32 values,
-/// computed by the same functions, as recomputing them all.
-#[derive(Debug, Default, Clone)]
-struct DistanceCache {
-    /// The cloud the rows belong to (address and length); `None` after [`LossEvaluator::forget`].
-    cloud: Option<(usize, usize)>,
-    /// The vertex set the columns were computed for.
-    verts: heapless::Vec<Point, MAX_VERTICES>,
-    /// Row per point, stride 3n + 1: d^2 to v0..vn, then `dist2_inside` of e0..e(n-1),
-    /// then `dist2_segment` of e0..e(n-1).
-    rows: Vec<f32>,
 }
 
 /// [`assign`] for the first `m` lanes of a batch: squared distances and owners of the nearest
@@ -411,9 +394,6 @@ impl LossEvaluator {
     /// put is nearer than that, by a margin, keeps its owner for every such candidate: its
     /// distance is summed here once, and `eval` visits only the others. Per-point values are
     /// those of the full loss; only the order of the f64 sums differs (~1e-16 relative).
-    ///
-    /// Successive calls on one cloud reuse the per-point distances to the vertices that have
-    /// not moved (see [`LossEvaluator::forget`]).
     pub fn prepare_within(&mut self, points: &[Point], vertices: &[Point], q: usize, radius: f32) {
         let n = vertices.len() - 1;
         self.q = q;
@@ -421,67 +401,44 @@ impl LossEvaluator {
         self.z = points.len();
         self.fixed.clear();
         self.fixed.extend(vertices.iter().copied());
+        let vq = vertices[q];
         let edges: heapless::Vec<Edge, MAX_VERTICES> = (0..n)
             .map(|j| Edge::new(&vertices[0], &vertices[j + 1]))
             .collect();
-        // Which columns of the cached rows are stale: all of them on a new cloud or graph
-        // size, else those of the vertices that moved (and of the edges they end).
-        let stride = 3 * n + 1;
-        let key = (points.as_ptr() as usize, points.len());
-        let cache = &mut self.cache;
-        let fresh = cache.cloud == Some(key) && cache.verts.len() == n + 1;
-        if !fresh {
-            cache.cloud = Some(key);
-            cache.verts.clear();
-            cache.rows.clear();
-            cache.rows.resize(points.len() * stride, 0.0);
-        }
-        let same = |a: &Point, b: &Point| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
-        let stale_v: [bool; MAX_VERTICES] =
-            std::array::from_fn(|i| i <= n && !(fresh && same(&cache.verts[i], &vertices[i])));
-        let stale_e: [bool; MAX_VERTICES] =
-            std::array::from_fn(|j| j < n && (stale_v[0] || stale_v[j + 1]));
-        cache.verts.clear();
-        cache.verts.extend(vertices.iter().copied());
         // The edges that move with v_q: all of them for v0, one otherwise.
         let moving = if q == 0 { 0..n } else { q - 1..q };
         self.base = [Acc::default(); 2 * MAX_VERTICES];
         self.pts.clear();
         self.other_v.clear();
         self.other_e.clear();
-        for (p, row) in points.iter().zip(cache.rows.chunks_exact_mut(stride)) {
-            let (dv, rest) = row.split_at_mut(n + 1);
-            let (din, dseg) = rest.split_at_mut(n);
-            for (i, v) in vertices.iter().enumerate() {
-                if stale_v[i] {
-                    dv[i] = d2(p, v);
-                }
-            }
-            for (j, e) in edges.iter().enumerate() {
-                if stale_e[j] {
-                    din[j] = e.dist2_inside(p);
-                    dseg[j] = e.dist2_segment(p);
-                }
-            }
+        for p in points {
             let (mut dv2, mut iv) = (f32::INFINITY, 0u8);
-            for (i, &d) in dv.iter().enumerate() {
-                if i != q && d < dv2 {
+            for (i, v) in vertices.iter().enumerate() {
+                if i == q {
+                    continue;
+                }
+                let d = d2(p, v);
+                if d < dv2 {
                     (dv2, iv) = (d, i as u8);
                 }
             }
             let (mut de2, mut je) = (f32::INFINITY, 0u8);
             if q != 0 {
-                for (j, &d) in din.iter().enumerate() {
-                    if j + 1 != q && d < de2 {
+                for (j, e) in edges.iter().enumerate() {
+                    if j + 1 == q {
+                        continue;
+                    }
+                    let d = e.dist2_inside(p);
+                    if d < de2 {
                         (de2, je) = (d, j as u8);
                     }
                 }
             }
             if radius.is_finite() {
                 let owner = if edge_wins(dv2, de2) { de2 } else { dv2 };
-                let mut near2 = dv[q];
-                for &d in &dseg[moving.clone()] {
-                    near2 = near2.min(d);
+                let mut near2 = d2(p, &vq);
+                for e in &edges[moving.clone()] {
+                    near2 = near2.min(e.dist2_segment(p));
                 }
                 if near2.sqrt() - radius > owner.sqrt() + TIE_TOLERANCE + BOUND_MARGIN {
                     assign(&mut self.base, n, dv2, iv as usize, de2, je as usize);
@@ -492,13 +449,6 @@ impl LossEvaluator {
             self.other_v.push((dv2, iv));
             self.other_e.push((de2, je));
         }
-    }
-
-    /// Drops the per-point distances kept from the last call. [`LossEvaluator::prepare_within`]
-    /// recognises its cloud by address and length; call this before reusing the evaluator on
-    /// a different cloud in the same buffer.
-    pub fn forget(&mut self) {
-        self.cache.cloud = None;
     }
 
     /// Points `eval` visits (all after `prepare`, fewer after `prepare_within`).
@@ -848,31 +798,6 @@ mod tests {
                 }
                 verts[q] = pts[(q * 91 + 13) % pts.len()];
             }
-        }
-    }
-
-    #[test]
-    fn forget_makes_a_refilled_buffer_a_new_cloud() {
-        // The search reuses one buffer for many clouds: same address, same length.
-        let cloud = |k: f32| -> Vec<Point> {
-            (0..200)
-                .map(|i| {
-                    let t = i as f32 * 0.37 + k;
-                    [t.sin() * 0.02, (t * 0.5).cos() * 0.03, 0.3 + k * 0.01]
-                })
-                .collect()
-        };
-        let mut buf = cloud(0.0);
-        let verts: Vec<Point> = [3usize, 50, 120, 170].iter().map(|&i| buf[i]).collect();
-        let mut ev = LossEvaluator::new();
-        ev.prepare(&buf, &verts, 1);
-        buf.copy_from_slice(&cloud(1.0));
-        ev.forget();
-        ev.prepare(&buf, &verts, 1);
-        let mut fresh = LossEvaluator::new();
-        fresh.prepare(&buf, &verts, 1);
-        for c in [7usize, 60, 199] {
-            assert_eq!(ev.eval(buf[c]).to_bits(), fresh.eval(buf[c]).to_bits());
         }
     }
 

@@ -80,9 +80,6 @@ impl Searcher {
         iterations_used: usize,
     ) -> SearchOutcome {
         let n = init.len() - 1;
-        // The evaluator keeps distances per point between turns; `points` may be a new cloud
-        // in a reused buffer.
-        self.eval.forget();
         let mut idx: VertexIndices = init.iter().copied().collect();
         self.verts.clear();
         self.verts.extend(init.iter().map(|&i| points[i as usize]));
