@@ -87,7 +87,7 @@ pub struct ExtractParams {
 impl Default for ExtractParams {
     fn default() -> Self {
         Self {
-            box_margin: 0.15,
+            box_margin: 0.05,
             min_depth_m: 0.1,
             max_depth_m: 1.5,
             dense_window_m: 0.005,
@@ -95,7 +95,7 @@ impl Default for ExtractParams {
             dense_min_pixels: 10,
             background_tolerance_m: 0.003,
             front_m: 0.01,
-            behind_m: 0.035,
+            behind_m: 0.05,
             radius_m: 0.004,
             radius_min_points: 3,
             dbscan_eps_m: 0.006,
