@@ -540,4 +540,37 @@ mod tests {
             assert_eq!(got, want, "round {round}");
         }
     }
+
+    #[test]
+    fn reused_runs_give_the_starts_of_a_fresh_graph() {
+        // Three arms from a junction, so the rooted and unrooted starts share tips: the second
+        // and later starts on one cloud copy earlier runs, and must match fresh ones.
+        let mut cloud = Vec::new();
+        for i in 1..=40 {
+            let t = i as f32 * 0.0005;
+            cloud.push([0.0, t, 0.3]);
+            cloud.push([0.3 * t, -t, 0.3]);
+            cloud.push([-t, -0.4 * t, 0.3 + 0.2 * t]);
+        }
+        let ups = [
+            [0.0, -1.0, 0.0],
+            [0.0; 3],
+            [1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0],
+        ];
+        let mut shared = Geodesic::default();
+        for up in ups {
+            let again = shared.start(&cloud, 3, up);
+            let fresh = Geodesic::default().start(&cloud, 3, up);
+            assert!(fresh.is_some());
+            assert_eq!(again, fresh, "up {up:?}");
+        }
+        assert!(shared.runs_valid > 0 && shared.runs_valid < 3 * ups.len());
+        // A new cloud starts from nothing.
+        cloud.push([0.0, 0.021, 0.3]);
+        assert_eq!(
+            shared.start(&cloud, 3, ups[0]),
+            Geodesic::default().start(&cloud, 3, ups[0])
+        );
+    }
 }

@@ -556,3 +556,60 @@ impl PoseEstimator {
         Ok(est)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn other_stems_corrects_a_leaf_taken_for_the_stem() {
+        // v0 at the image centre at 0.3 m: a thin stem down (+y), a bud up, a wide leaf out to
+        // the side. Given the leaf as v1, the cloud does not support that stem; the stem does.
+        let (z0, mut cloud) = (0.3f32, Vec::new());
+        for i in 1..=20 {
+            let t = i as f32 * 0.001;
+            for k in -1..=1 {
+                cloud.push([k as f32 * 0.0004, t * 0.75, z0]); // stem, 15 mm
+            }
+            for k in -2..=2 {
+                cloud.push([0.1 * t + k as f32 * 0.0008, -t, z0]); // bud, 20 mm
+                for w in -4..=4 {
+                    cloud.push([
+                        -t + w as f32 * 0.0007,
+                        -0.4 * t + k as f32 * 0.0007,
+                        z0 + 0.0005 * w as f32,
+                    ]); // leaf
+                }
+            }
+        }
+        let (v0, stem, bud, leaf) = (
+            [0.0, 0.0, z0],
+            [0.0, 0.015, z0],
+            [0.002, -0.02, z0],
+            [-0.02, -0.008, z0],
+        );
+        let params = PoseParams::default();
+        let mut e = PoseEstimator::new();
+        let mut vertices: heapless::Vec<Point, MAX_VERTICES> =
+            [v0, leaf, bud, stem].into_iter().collect();
+        let paper = Pose::from_vertices(&vertices).unwrap();
+        let mut pose = refine::refine(
+            &cloud,
+            &vertices,
+            paper,
+            params.refine,
+            params.viewpoint,
+            &mut e.refine,
+        );
+        let wrong = refine::stem_support(&cloud, &pose, params.up);
+        assert!(wrong < CONFIDENT_STEM_SUPPORT, "{wrong}");
+        e.other_stems(&cloud, &params, &mut vertices, &mut pose);
+        assert_eq!(vertices[1], stem);
+        assert!(refine::stem_support(&cloud, &pose, params.up) > wrong);
+        assert!(
+            pose.z().dot(&Vector3::new(0.0, -1.0, 0.0)) > 0.9,
+            "{:?}",
+            pose.z()
+        );
+    }
+}
