@@ -563,31 +563,8 @@ mod tests {
 
     #[test]
     fn other_stems_corrects_a_leaf_taken_for_the_stem() {
-        // v0 at the image centre at 0.3 m: a thin stem down (+y), a bud up, a wide leaf out to
-        // the side. Given the leaf as v1, the cloud does not support that stem; the stem does.
-        let (z0, mut cloud) = (0.3f32, Vec::new());
-        for i in 1..=20 {
-            let t = i as f32 * 0.001;
-            for k in -1..=1 {
-                cloud.push([k as f32 * 0.0004, t * 0.75, z0]); // stem, 15 mm
-            }
-            for k in -2..=2 {
-                cloud.push([0.1 * t + k as f32 * 0.0008, -t, z0]); // bud, 20 mm
-                for w in -4..=4 {
-                    cloud.push([
-                        -t + w as f32 * 0.0007,
-                        -0.4 * t + k as f32 * 0.0007,
-                        z0 + 0.0005 * w as f32,
-                    ]); // leaf
-                }
-            }
-        }
-        let (v0, stem, bud, leaf) = (
-            [0.0, 0.0, z0],
-            [0.0, 0.015, z0],
-            [0.002, -0.02, z0],
-            [-0.02, -0.008, z0],
-        );
+        // Given the leaf as v1, the cloud does not support that stem; the stem does.
+        let (cloud, [v0, stem, bud, leaf]) = refine::three_arms(3);
         let params = PoseParams::default();
         let mut e = PoseEstimator::new();
         let mut vertices: heapless::Vec<Point, MAX_VERTICES> =
