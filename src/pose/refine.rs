@@ -464,6 +464,38 @@ pub fn onto_axis(pose: Pose, eye: [f64; 3], depth: f64) -> Pose {
     }
 }
 
+/// A shoot for tests: v0 at the image centre at 0.3 m; a thin stem down (+y, 15 mm,
+/// `stem_columns` points wide), a thicker bud nearly up (20 mm, ~6 degrees), a wide leaf out
+/// to the side. Returns the cloud and v0, the stem's end, the bud's tip, the leaf's tip.
+#[cfg(test)]
+pub(crate) fn three_arms(stem_columns: i32) -> (Vec<Point>, [Point; 4]) {
+    let (z0, mut cloud) = (0.3f32, Vec::new());
+    let half = stem_columns / 2;
+    for i in 1..=20 {
+        let t = i as f32 * 0.001;
+        for k in -half..=half {
+            cloud.push([k as f32 * 0.0004, t * 0.75, z0]);
+        }
+        for k in -2..=2 {
+            cloud.push([0.1 * t + k as f32 * 0.0008, -t, z0]);
+            for w in -4..=4 {
+                cloud.push([
+                    -t + w as f32 * 0.0007,
+                    -0.4 * t + k as f32 * 0.0007,
+                    z0 + 0.0005 * w as f32,
+                ]);
+            }
+        }
+    }
+    let v = [
+        [0.0, 0.0, z0],
+        [0.0, 0.015, z0],
+        [0.002, -0.02, z0],
+        [-0.02, -0.008, z0],
+    ];
+    (cloud, v)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -522,36 +554,4 @@ mod tests {
         assert_eq!(q.rotation, p.rotation);
         assert_eq!(onto_axis(p, [0.0; 3], 0.0), p);
     }
-}
-
-/// A shoot for tests: v0 at the image centre at 0.3 m; a thin stem down (+y, 15 mm,
-/// `stem_columns` points wide), a thicker bud nearly up (20 mm, ~6 degrees), a wide leaf out
-/// to the side. Returns the cloud and v0, the stem's end, the bud's tip, the leaf's tip.
-#[cfg(test)]
-pub(crate) fn three_arms(stem_columns: i32) -> (Vec<Point>, [Point; 4]) {
-    let (z0, mut cloud) = (0.3f32, Vec::new());
-    let half = stem_columns / 2;
-    for i in 1..=20 {
-        let t = i as f32 * 0.001;
-        for k in -half..=half {
-            cloud.push([k as f32 * 0.0004, t * 0.75, z0]);
-        }
-        for k in -2..=2 {
-            cloud.push([0.1 * t + k as f32 * 0.0008, -t, z0]);
-            for w in -4..=4 {
-                cloud.push([
-                    -t + w as f32 * 0.0007,
-                    -0.4 * t + k as f32 * 0.0007,
-                    z0 + 0.0005 * w as f32,
-                ]);
-            }
-        }
-    }
-    let v = [
-        [0.0, 0.0, z0],
-        [0.0, 0.015, z0],
-        [0.002, -0.02, z0],
-        [-0.02, -0.008, z0],
-    ];
-    (cloud, v)
 }
