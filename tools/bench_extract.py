@@ -34,6 +34,11 @@ import open3d as o3d  # noqa: E402
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from crosscheck_open3d import read_png16, teabud_binary  # noqa: E402
 
+# The chain's settings on both sides (teabud's defaults but for the passthrough's range,
+# which bench.toml sets from here).
+P = dict(front=0.01, behind=0.05, window=0.005, fraction=0.03, min_pixels=10, nb=3, min_points=6,
+         cell=(0.002, 0.002, 0.001), cap=800)
+
 
 def median_time(fn, repeat):
     times, out = [], None
@@ -59,7 +64,11 @@ def main():
         cam = json.loads((tmp / "camera.json").read_text())
         frame = min(det["frames"], key=lambda f: abs(f["valid_in_box"] - 10000))
         box = frame["box"]
-        (tmp / "bench.toml").write_text("[extract]\nbox_margin = 0.0\nbackground_tolerance_m = 0.0\n")
+        # The passthrough's range is given on both sides, so the comparison does not follow
+        # teabud's defaults.
+        (tmp / "bench.toml").write_text(
+            "[extract]\nbox_margin = 0.0\nbackground_tolerance_m = 0.0\n"
+            f"front_m = {P['front']}\nbehind_m = {P['behind']}\n")
         rust = json.loads(subprocess.run(
             [exe, "cloud", "extract", tmp / frame["depth"], "--camera", tmp / "camera.json", "--box",
              ",".join(map(str, box)), "--config", tmp / "bench.toml", "--repeat", str(repeat * 4), "--json"],
@@ -70,8 +79,7 @@ def main():
     u0, v0, u1, v1 = stats["pixels_box"]
     c = cam["color"]
     scale = cam["depth_scale"]
-    p = dict(front=0.01, behind=0.035, window=0.005, fraction=0.03, min_pixels=10, nb=3, min_points=6,
-             cell=(0.002, 0.002, 0.001), cap=800)
+    p = P
     radius, eps = stats["radius_m"], stats["eps_m"]
     crop = np.ascontiguousarray(depth[v0:v1, u0:u1])
     intr = o3d.camera.PinholeCameraIntrinsic(u1 - u0, v1 - v0, c["fx"], c["fy"], c["ppx"] - u0, c["ppy"] - v0)
