@@ -61,6 +61,7 @@ pub struct RefineBuffers {
     /// the ones that can lie in a cylinder as columns (x, y, z) for a vectorised count.
     near: Vec<Vector3<f64>>,
     core: [Vec<f64>; 3],
+    /// The candidate directions of [`densest_ray`].
     dirs: Vec<Vector3<f64>>,
     heights: Vec<(f64, u32)>,
 }
@@ -254,7 +255,7 @@ const RAY_LANES: usize = 4;
 
 /// The direction from `from` along which the cloud is densest within a thin cylinder: the
 /// stem leaving its end. Candidates are the directions to the points 4-20 mm away within
-/// [`MAX_TILT_DEG`] of `like`; `near` is scratch.
+/// [`MAX_TILT_DEG`] of `like`; `bufs` is scratch.
 fn densest_ray(
     cloud: &[Point],
     from: Vector3<f64>,
