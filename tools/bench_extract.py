@@ -79,7 +79,6 @@ def main():
     u0, v0, u1, v1 = stats["pixels_box"]
     c = cam["color"]
     scale = cam["depth_scale"]
-    p = P
     radius, eps = stats["radius_m"], stats["eps_m"]
     crop = np.ascontiguousarray(depth[v0:v1, u0:u1])
     intr = o3d.camera.PinholeCameraIntrinsic(u1 - u0, v1 - v0, c["fx"], c["fy"], c["ppx"] - u0, c["ppy"] - v0)
@@ -88,16 +87,16 @@ def main():
         pcd = o3d.geometry.PointCloud.create_from_depth_image(
             o3d.geometry.Image(crop), intr, depth_scale=1.0 / scale, depth_trunc=1.5)
         z = np.sort(crop[crop > 0]).astype(np.int64)
-        need = max(int(np.ceil(p["fraction"] * len(z))), p["min_pixels"])
-        win = round(p["window"] / scale)
+        need = max(int(np.ceil(P["fraction"] * len(z))), P["min_pixels"])
+        win = round(P["window"] / scale)
         ok = np.nonzero(z[need - 1:] - z[:len(z) - need + 1] <= win)[0]
         near = z[ok[0]] * scale if len(ok) else z[0] * scale
-        bb = o3d.geometry.AxisAlignedBoundingBox([-10, -10, near - p["front"] - 1e-4], [10, 10, near + p["behind"] + 1e-4])
+        bb = o3d.geometry.AxisAlignedBoundingBox([-10, -10, near - P["front"] - 1e-4], [10, 10, near + P["behind"] + 1e-4])
         return pcd.crop(bb)
 
     t_pass, pcd = median_time(passthrough, repeat)
-    t_rad, (filtered, _) = median_time(lambda: pcd.remove_radius_outlier(nb_points=p["nb"], radius=radius), repeat)
-    t_db, labels = median_time(lambda: np.asarray(filtered.cluster_dbscan(eps=eps, min_points=p["min_points"])), repeat)
+    t_rad, (filtered, _) = median_time(lambda: pcd.remove_radius_outlier(nb_points=P["nb"], radius=radius), repeat)
+    t_db, labels = median_time(lambda: np.asarray(filtered.cluster_dbscan(eps=eps, min_points=P["min_points"])), repeat)
 
     def choose():
         pts = np.asarray(filtered.points)
@@ -117,10 +116,10 @@ def main():
     t_choose, cluster = median_time(choose, repeat)
 
     def voxel():
-        size = np.array(p["cell"])
+        size = np.array(P["cell"])
         while True:
             down = cluster.voxel_down_sample(voxel_size=float(size[0]))
-            if len(down.points) <= p["cap"]:
+            if len(down.points) <= P["cap"]:
                 return down
             size = size * 1.25
 

@@ -286,6 +286,8 @@ struct Fit {
     loss: f64,
     stop: Stop,
     pose: Pose,
+    /// `refine::stem_support` of `pose`, when the fit already measured it.
+    support: Option<f64>,
 }
 
 impl PoseEstimator {
@@ -352,20 +354,21 @@ impl PoseEstimator {
             params.viewpoint,
             &mut self.refine,
         );
-        if start != init::Init::Paper && params.refine == refine::Refine::Junction {
-            self.other_stems(cloud, params, &mut vertices, &mut pose);
-        }
+        let support = (start != init::Init::Paper && params.refine == refine::Refine::Junction)
+            .then(|| self.other_stems(cloud, params, &mut vertices, &mut pose));
         Fit {
             vertices,
             loss: best.loss,
             stop,
             pose,
+            support,
         }
     }
 
     /// The stem choice (`refine::stem_first`: thinness and the up prior) is a guess. When the
     /// cloud does not confidently support the refined pose, each other arm is tried as the
     /// stem, refined, and kept if the cloud supports it better ([`refine::stem_support`]).
+    /// Returns the support of the pose kept.
     /// Measured on the tuning sets: 93.6 -> 94.4 % correct at 1 mm, 90.0 % at 2 mm either
     /// way (trying them always as well: 94.6 %, for two more refinements on every cloud).
     fn other_stems(
@@ -374,10 +377,10 @@ impl PoseEstimator {
         params: &PoseParams,
         vertices: &mut heapless::Vec<Point, MAX_VERTICES>,
         pose: &mut Pose,
-    ) {
+    ) -> f64 {
         let mut support = refine::stem_support(cloud, pose, params.up);
         if support >= CONFIDENT_STEM_SUPPORT {
-            return;
+            return support;
         }
         let chosen = vertices.clone();
         for j in 2..chosen.len() {
@@ -400,6 +403,7 @@ impl PoseEstimator {
                 (support, *pose, *vertices) = (s, p, alt);
             }
         }
+        support
     }
 
     /// An estimator with empty buffers.
@@ -516,7 +520,8 @@ impl PoseEstimator {
                 for &(start, up) in hypotheses {
                     let fit = self.fit(cloud, &axes, params, start, up, deadline, &mut est);
                     let score = if hypotheses.len() > 1 {
-                        refine::stem_support(cloud, &fit.pose, params.up)
+                        fit.support
+                            .unwrap_or_else(|| refine::stem_support(cloud, &fit.pose, params.up))
                     } else {
                         0.0
                     };
@@ -580,9 +585,10 @@ mod tests {
         );
         let wrong = refine::stem_support(&cloud, &pose, params.up);
         assert!(wrong < CONFIDENT_STEM_SUPPORT, "{wrong}");
-        e.other_stems(&cloud, &params, &mut vertices, &mut pose);
+        let kept = e.other_stems(&cloud, &params, &mut vertices, &mut pose);
         assert_eq!(vertices[1], stem);
-        assert!(refine::stem_support(&cloud, &pose, params.up) > wrong);
+        assert_eq!(kept, refine::stem_support(&cloud, &pose, params.up));
+        assert!(kept > wrong);
         assert!(
             pose.z().dot(&Vector3::new(0.0, -1.0, 0.0)) > 0.9,
             "{:?}",

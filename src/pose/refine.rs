@@ -57,9 +57,8 @@ pub struct RefineBuffers {
     owners: Vec<u8>,
     /// The stem's points of the current fit.
     stem: Vec<Point>,
-    /// Offsets of the points near the stem's end ([`densest_ray`]): the candidates', and
-    /// the ones that can lie in a cylinder as columns (x, y, z) for a vectorised count.
-    near: Vec<Vector3<f64>>,
+    /// Offsets from the stem's end of the points that can lie in a [`densest_ray`] cylinder,
+    /// as columns (x, y, z) for a vectorised count.
     core: [Vec<f64>; 3],
     /// The candidate directions of [`densest_ray`].
     dirs: Vec<Vector3<f64>>,
@@ -264,37 +263,31 @@ fn densest_ray(
 ) -> Option<Vector3<f64>> {
     let cos_max = MAX_TILT_DEG.to_radians().cos();
     let reach = RAY_LENGTH_M.max(RAY_CANDIDATES_M.1);
-    // Offsets from `from`, once: the points within reach (whose directions are the
-    // candidates) and, of those, the ones near enough to lie in some cylinder (the only
-    // ones that can count; the others would add zeros). Both keep the cloud's order, so
+    // One pass over the cloud, in its order: the candidate directions (to the points within
+    // reach, 4-20 mm away, inside the cone), and the offsets of the points near enough to
+    // lie in some cylinder (the only ones that can count; the others would add zeros), so
     // the sums are the same as over every point.
     let cyl = RAY_LENGTH_M + RAY_RADIUS_M;
-    let (near, core) = (&mut bufs.near, &mut bufs.core);
-    near.clear();
+    let (dirs, core) = (&mut bufs.dirs, &mut bufs.core);
+    dirs.clear();
     core.iter_mut().for_each(Vec::clear);
     for p in cloud {
         let u = vec3(p) - from;
         let d2 = u.norm_squared();
-        if d2 <= reach * reach {
-            near.push(u);
-            if d2 < cyl * cyl {
-                for (c, x) in core.iter_mut().zip(u.iter()) {
-                    c.push(*x);
-                }
-            }
-        }
-    }
-    // The candidate directions, in the cloud's order.
-    let dirs = &mut bufs.dirs;
-    dirs.clear();
-    for w in near.iter() {
-        let dist = w.norm();
-        if !(RAY_CANDIDATES_M.0..=RAY_CANDIDATES_M.1).contains(&dist) {
+        if d2 > reach * reach {
             continue;
         }
-        let d = w / dist;
-        if d.dot(&like) >= cos_max {
-            dirs.push(d);
+        if d2 < cyl * cyl {
+            for (c, x) in core.iter_mut().zip(u.iter()) {
+                c.push(*x);
+            }
+        }
+        let dist = u.norm();
+        if (RAY_CANDIDATES_M.0..=RAY_CANDIDATES_M.1).contains(&dist) {
+            let d = u / dist;
+            if d.dot(&like) >= cos_max {
+                dirs.push(d);
+            }
         }
     }
     // A smooth count per direction (weight 1 on the axis, 0 at the radius), so that a point
