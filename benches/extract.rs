@@ -53,6 +53,7 @@ fn chain_10k_box(bencher: Bencher) {
     let view = DepthView {
         data: &scene.depth,
         scale: scene.depth_scale,
+        rgb: None,
     };
     bencher.bench_local(|| {
         black_box(
@@ -71,6 +72,7 @@ fn filter_10k_box(bencher: Bencher, which: &str) {
     let view = DepthView {
         data: &scene.depth,
         scale: scene.depth_scale,
+        rgb: None,
     };
     let stats = ex
         .extract(view, &scene.camera, scene.detection, &params, &mut out)

@@ -214,6 +214,7 @@ pub fn extraction_trial(
     let depth = DepthView {
         data: &scene.depth,
         scale: scene.depth_scale,
+        rgb: None,
     };
     let mut cloud = Vec::new();
     let t0 = std::time::Instant::now();
@@ -300,6 +301,7 @@ pub fn scene_check(
             let view = DepthView {
                 data: &f.depth,
                 scale: scene.depth_unit_m as f32,
+                rgb: Some(&f.rgb),
             };
             for b in f.buds.iter().filter(|b| b.visible >= min_visible) {
                 let v0 = b.vertices[0];

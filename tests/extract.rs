@@ -69,6 +69,7 @@ fn the_output_never_exceeds_the_cap_and_buffers_are_reused_across_boxes() {
         let view = DepthView {
             data: &s.depth,
             scale: s.depth_scale,
+            rgb: None,
         };
         let stats = ex
             .extract(view, &s.camera, s.detection, &params, &mut out)
@@ -109,6 +110,7 @@ fn boxes_in_holes_or_off_the_image_are_no_cloud_results() {
     let view = DepthView {
         data: &depth,
         scale: s.depth_scale,
+        rgb: None,
     };
     assert!(matches!(
         ex.extract(view, &s.camera, s.truth_box, &params, &mut out),
@@ -117,6 +119,7 @@ fn boxes_in_holes_or_off_the_image_are_no_cloud_results() {
     let view = DepthView {
         data: &s.depth,
         scale: s.depth_scale,
+        rgb: None,
     };
     assert!(matches!(
         ex.extract(

@@ -103,6 +103,7 @@ impl ExtractCmd {
         let view = DepthView {
             data: &aligned,
             scale: cam.depth_scale,
+            rgb: None,
         };
         let mut ex = Extractor::new();
         let mut cloud = Vec::new();

@@ -15,6 +15,12 @@
 //!    scores its size times its centrality, `max(0.05, 1 - r^2)`, where r is the distance of
 //!    the cluster's pixel centroid from the box centre in half-box units (r = 1 at the middle
 //!    of an edge). The highest score wins; ties go to the nearer cluster.
+//!
+//!    5a. **Colour rescue** (with a colour image and a background surface): the pixels the
+//!    background step dropped in front of the surface whose colour is likelier under a
+//!    Gaussian fitted to the cluster than under one fitted to the background ring, grown
+//!    from the cluster through image neighbours. The stem's base, where it rises out of
+//!    the foliage, lies in that band.
 //! 6. **Voxel filter and cap** of the pose stage ([`super::voxel`]).
 //!
 //! Radii and eps are set for a reference distance of 0.35 m and, with `scale_with_depth`,
@@ -30,6 +36,7 @@
 //! A box that yields no cloud is a [`NoCloud`] result for that bud, never an error that
 //! stops the frame. Buffers live in the [`Extractor`] and are reused across boxes and frames.
 
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::Point;
@@ -82,6 +89,10 @@ pub struct ExtractParams {
     pub max_points: usize,
     /// Fewest points a usable bud cloud has after the voxel filter.
     pub min_points: usize,
+    /// Give back the points the background step dropped that are coloured like the bud's
+    /// cluster rather than like the background and join the cluster (step 5a: the stem's
+    /// base, where it meets the foliage). Needs the colour image; off without one.
+    pub colour_rescue: bool,
 }
 
 impl Default for ExtractParams {
@@ -104,6 +115,7 @@ impl Default for ExtractParams {
             voxel_cell: PAPER_CELL,
             max_points: PAPER_CAP,
             min_points: 30,
+            colour_rescue: true,
         }
     }
 }
@@ -187,6 +199,9 @@ pub struct DepthView<'a> {
     pub data: &'a [u16],
     /// Metres per unit.
     pub scale: f32,
+    /// The colour image the depth is aligned to (RGB8, row-major, the same size), for the
+    /// colour step; `None` runs the chain on depth alone.
+    pub rgb: Option<&'a [u8]>,
 }
 
 /// Why a box gave no usable cloud (a result for that bud, not an error of the frame).
@@ -227,6 +242,14 @@ pub enum NoCloud {
         /// Points given to DBSCAN.
         points: usize,
     },
+    /// The colour image does not match the depth frame.
+    #[error("colour image has {got} bytes, the depth frame's size needs {expected}")]
+    ColourMismatch {
+        /// Bytes of the colour image.
+        got: usize,
+        /// `3 * width * height`.
+        expected: usize,
+    },
     /// The bud's cluster is too small to fit a pose to.
     #[error("the bud's cluster has {points} points after the voxel filter, fewer than {min}")]
     TooFewPoints {
@@ -258,6 +281,8 @@ pub struct ExtractStats {
     pub clusters: usize,
     /// Points of the chosen cluster.
     pub cluster_points: usize,
+    /// Points the colour step gave back to the cluster (counted in `cluster_points`).
+    pub rescued: usize,
     /// Radius filter radius and DBSCAN eps used, metres.
     pub radius_m: f32,
     /// DBSCAN eps used, metres.
@@ -315,6 +340,8 @@ pub struct Extractor {
     ring: Vec<[f64; 3]>,
     cluster: Vec<Point>,
     cluster_pixels: Vec<u32>,
+    mask: Vec<u8>,
+    queue: Vec<u32>,
     radius: RadiusFilter,
     dbscan: Dbscan,
     voxel: VoxelFilter,
@@ -363,6 +390,14 @@ impl Extractor {
             return Err(NoCloud::FrameMismatch {
                 got: depth.data.len(),
                 expected: w * h,
+            });
+        }
+        if let Some(rgb) = depth.rgb
+            && rgb.len() != 3 * w * h
+        {
+            return Err(NoCloud::ColourMismatch {
+                got: rgb.len(),
+                expected: 3 * w * h,
             });
         }
         let mut stats = ExtractStats::default();
@@ -501,6 +536,12 @@ impl Extractor {
                 self.cluster_pixels.push(*k);
             }
         }
+        if params.colour_rescue
+            && let (Some(rgb), Some(bg)) = (depth.rgb, &background)
+        {
+            let range = keep_lo..=keep_hi;
+            stats.rescued = self.colour_rescue(depth, rgb, camera, rect, bg, range, stats.eps_m);
+        }
         stats.cluster_points = self.cluster.len();
         stats.times.choose_us = lap(&mut clock);
         let voxel =
@@ -568,6 +609,96 @@ impl Extractor {
         (inliers * 2 >= self.ring.len()).then_some(Background { surface, tolerance })
     }
 
+    /// Step 5a: the pixels the background step dropped (up to the surface itself) whose
+    /// colour is likelier under the cluster's colour than under the background's, grown from
+    /// the cluster through image neighbours (within [`RESCUE_REACH_PX`]) no farther than `eps`
+    /// in depth. Returns how many joined the cluster.
+    #[allow(clippy::too_many_arguments)]
+    fn colour_rescue(
+        &mut self,
+        depth: DepthView<'_>,
+        rgb: &[u8],
+        camera: &Intrinsics,
+        rect: [u32; 4],
+        bg: &Background,
+        range: std::ops::RangeInclusive<u16>,
+        eps: f32,
+    ) -> usize {
+        let w = camera.width as usize;
+        let colour = |k: usize| Vector3::new(rgb[3 * k], rgb[3 * k + 1], rgb[3 * k + 2]).cast();
+        let scale = f64::from(depth.scale);
+        let Some(fg_model) =
+            ColourModel::fit(self.cluster_pixels.iter().map(|&k| colour(k as usize)))
+        else {
+            return 0;
+        };
+        let background_colours = self.ring.iter().filter_map(|p| {
+            let (u, v) = (p[0] as usize, p[1] as usize);
+            ((p[2] - bg.surface.at(u, v)).abs() < bg.tolerance).then(|| colour(v * w + u))
+        });
+        let Some(bg_model) = ColourModel::fit(background_colours) else {
+            return 0;
+        };
+        let [u0, v0, u1, v1] = rect.map(|c| c as usize);
+        let rw = u1 - u0;
+        // 0: not a candidate, 1: candidate, 2: in the cluster.
+        self.mask.clear();
+        self.mask.resize(rw * (v1 - v0), 0);
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let k = v * w + u;
+                let d = depth.data[k];
+                if !range.contains(&d) {
+                    continue;
+                }
+                let z = f64::from(d) * scale;
+                let s = bg.surface.at(u, v);
+                let dropped = z >= s - 1.5 * bg.tolerance && z < s;
+                let c = colour(k);
+                if dropped && fg_model.log_likelihood(&c) > bg_model.log_likelihood(&c) {
+                    self.mask[(v - v0) * rw + u - u0] = 1;
+                }
+            }
+        }
+        self.queue.clear();
+        for &k in &self.cluster_pixels {
+            let (u, v) = (k as usize % w, k as usize / w);
+            self.mask[(v - v0) * rw + u - u0] = 2;
+            self.queue.push(k);
+        }
+        let reach = eps / depth.scale;
+        let before = self.cluster.len();
+        let r = RESCUE_REACH_PX as isize;
+        while let Some(k) = self.queue.pop() {
+            let (u, v) = ((k as usize % w) as isize, (k as usize / w) as isize);
+            let d = f32::from(depth.data[k as usize]);
+            for dv in -r..=r {
+                for du in -r..=r {
+                    let (nu, nv) = (u + du, v + dv);
+                    if nu < u0 as isize
+                        || nv < v0 as isize
+                        || nu >= u1 as isize
+                        || nv >= v1 as isize
+                    {
+                        continue;
+                    }
+                    let m = (nv as usize - v0) * rw + nu as usize - u0;
+                    let nk = nv as usize * w + nu as usize;
+                    if self.mask[m] != 1 || (f32::from(depth.data[nk]) - d).abs() > reach {
+                        continue;
+                    }
+                    self.mask[m] = 2;
+                    self.queue.push(nk as u32);
+                    let z = f32::from(depth.data[nk]) * depth.scale;
+                    let ray = self.rays[nk];
+                    self.cluster.push([z * ray[0], z * ray[1], z]);
+                    self.cluster_pixels.push(nk as u32);
+                }
+            }
+        }
+        self.cluster.len() - before
+    }
+
     /// The rule of step 5: size times centrality; ties to the nearer cluster.
     fn choose_cluster(&mut self, clusters: usize, bbox: [f32; 4], width: usize) -> Option<i32> {
         if clusters == 0 {
@@ -608,6 +739,51 @@ impl Extractor {
                     .then(b.cmp(&a))
             })
             .map(|c| c as i32)
+    }
+}
+
+/// How far in the image (pixels) the colour step grows the cluster from one pixel: far
+/// enough to bridge a stem's dropouts.
+const RESCUE_REACH_PX: usize = 2;
+
+/// A Gaussian over RGB (0-255) for the colour step: one for the bud's cluster, one for the
+/// background ring.
+#[derive(Debug, Clone, Copy)]
+struct ColourModel {
+    mean: Vector3<f64>,
+    inverse: Matrix3<f64>,
+    log_det: f64,
+}
+
+impl ColourModel {
+    /// Fewest samples a model is fitted from.
+    const MIN_SAMPLES: usize = 20;
+    /// Variance added to each channel (3 grey levels squared): sensor noise, and a floor
+    /// that keeps a flat-coloured set's covariance invertible.
+    const FLOOR: f64 = 9.0;
+
+    fn fit(samples: impl Iterator<Item = Vector3<f64>> + Clone) -> Option<Self> {
+        let n = samples.clone().count();
+        if n < Self::MIN_SAMPLES {
+            return None;
+        }
+        let mean = samples.clone().sum::<Vector3<f64>>() / n as f64;
+        let cov = samples
+            .map(|c| (c - mean) * (c - mean).transpose())
+            .sum::<Matrix3<f64>>()
+            / n as f64
+            + Matrix3::identity() * Self::FLOOR;
+        let inverse = cov.try_inverse()?;
+        Some(Self {
+            mean,
+            inverse,
+            log_det: cov.determinant().ln(),
+        })
+    }
+
+    fn log_likelihood(&self, c: &Vector3<f64>) -> f64 {
+        let d = c - self.mean;
+        -0.5 * (d.dot(&(self.inverse * d)) + self.log_det)
     }
 }
 
@@ -785,6 +961,7 @@ mod tests {
         let view = DepthView {
             data: &zeros,
             scale: 0.001,
+            rgb: None,
         };
         assert_eq!(
             ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
@@ -795,6 +972,7 @@ mod tests {
         let view = DepthView {
             data: &far,
             scale: 0.001,
+            rgb: None,
         };
         assert!(matches!(
             ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
@@ -804,10 +982,98 @@ mod tests {
         let view = DepthView {
             data: &short,
             scale: 0.001,
+            rgb: None,
         };
         assert!(matches!(
             ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
             Err(NoCloud::FrameMismatch { .. })
+        ));
+    }
+
+    #[test]
+    fn the_stem_base_by_the_foliage_comes_back_by_its_colour_and_foliage_does_not() {
+        // A tilted wall (the foliage, dark green), a plate 25 mm in front of it (the bud) and
+        // a stem running from the plate back to the wall (both pale), and beside the stem's
+        // base a patch of foliage 2 mm proud of the wall: the stem's last millimetres lie
+        // in the band the background step drops, and so does the patch.
+        let (w, h) = (96, 72);
+        let cam = Intrinsics::pinhole(w as u32, h as u32, 600.0, 600.0, 47.5, 35.5);
+        let wall = |u: usize| 330.0 + 0.3 * u as f64;
+        let mut depth: Vec<u16> = (0..w * h).map(|k| wall(k % w).round() as u16).collect();
+        let mut rgb: Vec<u8> = (0..w * h)
+            .flat_map(|k| {
+                let t = (k * 7919 % 11) as u8;
+                [40 + t, 90 + t, 25 + t / 2]
+            })
+            .collect();
+        let mut paint = |k: usize, c: [u8; 3]| rgb[3 * k..3 * k + 3].copy_from_slice(&c);
+        let plate = |u: usize, v: usize| (36..60).contains(&u) && (20..44).contains(&v);
+        let stem = |u: usize, v: usize| (46..50).contains(&u) && (44..64).contains(&v);
+        let patch = |u: usize, v: usize| (40..46).contains(&u) && (56..66).contains(&v);
+        for v in 0..h {
+            for u in 0..w {
+                let k = v * w + u;
+                if plate(u, v) {
+                    depth[k] = (wall(u) - 25.0).round() as u16;
+                    paint(k, [160 + (k % 5) as u8, 180, 90]);
+                } else if stem(u, v) {
+                    let t = (v - 44) as f64 / 20.0;
+                    depth[k] = (wall(u) - 25.0 * (1.0 - t)).round() as u16;
+                    paint(k, [150 + (k % 7) as u8, 170, 80]);
+                } else if patch(u, v) {
+                    depth[k] = (wall(u) - 2.0).round() as u16;
+                }
+            }
+        }
+        let params = ExtractParams {
+            box_margin: 0.0,
+            min_points: 10,
+            ..ExtractParams::default()
+        };
+        let mut ex = Extractor::new();
+        let mut out = Vec::new();
+        let bbox = [24.0, 8.0, 72.0, 70.0];
+        let with = |rgb| DepthView {
+            data: &depth,
+            scale: 0.001,
+            rgb,
+        };
+        let stem_kept = |ex: &Extractor| {
+            ex.cluster_pixels()
+                .iter()
+                .filter(|&&k| stem(k as usize % w, k as usize / w))
+                .count()
+        };
+        let stats = ex
+            .extract(with(None), &cam, bbox, &params, &mut out)
+            .unwrap();
+        let depth_only = stem_kept(&ex);
+        assert!(depth_only < 80, "the background step drops the stem's base");
+        assert_eq!(stats.rescued, 0);
+
+        let stats = ex
+            .extract(with(Some(&rgb)), &cam, bbox, &params, &mut out)
+            .unwrap();
+        assert_eq!(stem_kept(&ex), 80, "every stem pixel");
+        assert_eq!(stats.rescued, 80 - depth_only);
+        for &k in ex.cluster_pixels() {
+            let (u, v) = (k as usize % w, k as usize / w);
+            assert!(plate(u, v) || stem(u, v), "foliage pixel ({u}, {v}) joined");
+        }
+        assert_eq!(out.len(), stats.voxel.unwrap().points_out);
+
+        let off = ExtractParams {
+            colour_rescue: false,
+            ..params
+        };
+        ex.extract(with(Some(&rgb)), &cam, bbox, &off, &mut out)
+            .unwrap();
+        assert_eq!(stem_kept(&ex), depth_only, "the step can be turned off");
+
+        let short = &rgb[..rgb.len() - 3];
+        assert!(matches!(
+            ex.extract(with(Some(short)), &cam, bbox, &params, &mut out),
+            Err(NoCloud::ColourMismatch { .. })
         ));
     }
 
@@ -833,6 +1099,7 @@ mod tests {
         let view = DepthView {
             data: &depth,
             scale: 0.001,
+            rgb: None,
         };
         let params = ExtractParams {
             box_margin: 0.0,
@@ -892,6 +1159,7 @@ mod tests {
         let view = DepthView {
             data: &depth,
             scale: 0.001,
+            rgb: None,
         };
         let stats = ex
             .extract(view, &cam, [18.0, 10.0, 46.0, 38.0], &params, &mut out)

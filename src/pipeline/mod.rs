@@ -109,6 +109,8 @@ struct FrameCtx {
     index: u64,
     depth: Vec<u16>,
     depth_scale: f32,
+    /// The colour image the depth is aligned to, for extraction's colour step.
+    color: Option<Arc<ColorImage>>,
     camera: Intrinsics,
     up: [f64; 3],
     deadline: Instant,
@@ -346,7 +348,7 @@ fn detect_stage(
         let header = Header {
             record,
             at,
-            color: frame.color,
+            color: frame.color.clone(),
             camera,
             buds: dets.len(),
         };
@@ -357,6 +359,7 @@ fn detect_stage(
             index,
             depth: frame.depth,
             depth_scale: frame.depth_scale,
+            color: frame.color,
             camera,
             up: options.up_by_seq.get(&frame.seq).copied().unwrap_or(up),
             // Live: the budget runs from capture. Lossless: from the start of detection, as
@@ -392,6 +395,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
         let view = DepthView {
             data: &ctx.depth,
             scale: ctx.depth_scale,
+            rgb: ctx.color.as_deref().map(|c| c.rgb.as_slice()),
         };
         let extracted = extractor.extract(view, &ctx.camera, det.bbox, &config.extract, &mut cloud);
         let t1 = Instant::now();
