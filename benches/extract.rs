@@ -1,6 +1,7 @@
 //! Cloud extraction: the whole chain on a ~10 k-point synthetic detection (the box of
-//! `tools/bench_extract.py`, which runs Open3D on the same box), its filters alone, and the
-//! software alignment of the real D435 frame.
+//! `tools/bench_extract.py`, which runs Open3D on the same box), its filters alone, every
+//! true box of a rendered canopy frame with and without the colour step, and the software
+//! alignment of the real D435 frame.
 //!
 //! `cargo bench --bench extract`
 
@@ -12,6 +13,7 @@ use teabud::cloud::radius::RadiusFilter;
 use teabud::source::camera_file::CameraFile;
 use teabud::source::image::read_depth_png;
 use teabud::source::synth::boxes::{BoxScene, BoxSceneParams, box_scene};
+use teabud::source::synth::scene::{Scene, SceneParams};
 
 fn main() {
     divan::main();
@@ -60,6 +62,30 @@ fn chain_10k_box(bencher: Bencher) {
             ex.extract(view, &scene.camera, scene.detection, &params, &mut out)
                 .is_ok(),
         )
+    });
+}
+
+/// Every true box of frame 0 of the recording of seed 1 (`samples/field`'s first frame),
+/// the chain on depth alone and with the colour step.
+#[divan::bench(args = ["depth", "colour"])]
+fn chain_canopy_frame(bencher: Bencher, input: &str) {
+    let params = SceneParams::default();
+    let frame = Scene::new(1, 1, &params).render(0);
+    let view = DepthView {
+        data: &frame.depth,
+        scale: params.depth_unit_m as f32,
+        rgb: (input == "colour").then_some(frame.rgb.as_slice()),
+    };
+    let extract = ExtractParams::default();
+    let mut ex = Extractor::new();
+    let mut out = Vec::new();
+    bencher.bench_local(|| {
+        for b in &frame.buds {
+            black_box(
+                ex.extract(view, &params.camera, b.bbox, &extract, &mut out)
+                    .is_ok(),
+            );
+        }
     });
 }
 
