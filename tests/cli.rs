@@ -414,6 +414,56 @@ fn synthetic_detections_are_extracted_by_the_cloud_extract_command() {
 }
 
 #[test]
+fn cloud_extract_with_the_colour_frame_gives_the_stems_base_back() {
+    // A bud of the shipped sample whose stem meets the foliage: with its colour frame the
+    // chain's colour step gives pixels back; without it the cluster is depth's alone.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");
+    let (depth, color, camera) = (
+        dir.join("000000.depth.png"),
+        dir.join("000000.color.png"),
+        dir.join("camera.json"),
+    );
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "cloud",
+            "extract",
+            depth.to_str().unwrap(),
+            "--camera",
+            camera.to_str().unwrap(),
+            "--box",
+            "179,12,230,55",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        json(&teabud(&args))
+    };
+    let plain = run(&[]);
+    let coloured = run(&["--color", color.to_str().unwrap()]);
+    assert_eq!(plain["stats"]["rescued"], 0);
+    let rescued = coloured["stats"]["rescued"].as_u64().unwrap();
+    assert!(rescued > 0);
+    assert_eq!(
+        coloured["stats"]["cluster_points"].as_u64().unwrap(),
+        plain["stats"]["cluster_points"].as_u64().unwrap() + rescued
+    );
+    // A colour frame of the wrong size names both files.
+    let o = teabud(&[
+        "cloud",
+        "extract",
+        depth.to_str().unwrap(),
+        "--camera",
+        camera.to_str().unwrap(),
+        "--box",
+        "179,12,230,55",
+        "--color",
+        dir.join("000000.depth.png").to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("000000.depth.png"), "{e}");
+}
+
+#[test]
 fn frames_info_and_export_of_the_real_d435_bag() {
     let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/realsense");
     let bag = fixtures.join("single_depth_color_640x480.bag");

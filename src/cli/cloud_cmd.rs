@@ -17,7 +17,7 @@ use teabud::cloud::radius::RadiusFilter;
 use teabud::cloud::{Point, VoxelFilter};
 use teabud::eval::percentile;
 use teabud::source::camera_file::CameraFile;
-use teabud::source::image::{depth_preview, read_depth_png, write_rgb_png};
+use teabud::source::image::{depth_preview, read_depth_png, read_rgb_png, write_rgb_png};
 
 #[derive(Subcommand)]
 pub enum CloudCmd {
@@ -47,6 +47,10 @@ pub struct ExtractCmd {
     /// Config file (its `[extract]` section); default: built-in parameters.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// The colour frame (PNG, the colour stream's size), for the chain's colour step; without
+    /// it the chain runs on depth alone.
+    #[arg(long)]
+    color: Option<PathBuf>,
     /// Write the bud's cloud (after the voxel filter) here, PLY.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -100,10 +104,26 @@ impl ExtractCmd {
             )?;
             (out, t.elapsed().as_secs_f64() * 1e3)
         };
+        let color = match &self.color {
+            Some(path) => {
+                let (w, h, rgb) = read_rgb_png(path)?;
+                if (w, h) != (cam.color.width, cam.color.height) {
+                    anyhow::bail!(
+                        "{}: {w}x{h} pixels, but {} says the colour stream is {}x{}",
+                        path.display(),
+                        self.camera.display(),
+                        cam.color.width,
+                        cam.color.height
+                    );
+                }
+                Some(rgb)
+            }
+            None => None,
+        };
         let view = DepthView {
             data: &aligned,
             scale: cam.depth_scale,
-            rgb: None,
+            rgb: color.as_deref(),
         };
         let mut ex = Extractor::new();
         let mut cloud = Vec::new();
@@ -154,7 +174,7 @@ impl ExtractCmd {
                     println!("{}", serde_json::to_string_pretty(&j)?);
                 } else {
                     println!(
-                        "box {:?}: {} pixels, {} with depth, nearest dense depth {:.3} m; {} in range, {} after the radius filter, {} clusters, bud cluster {} points, {} after the voxel filter",
+                        "box {:?}: {} pixels, {} with depth, nearest dense depth {:.3} m; {} in range, {} after the radius filter, {} clusters, bud cluster {} points ({} given back by colour), {} after the voxel filter",
                         stats.pixels_box,
                         stats.pixels,
                         stats.valid,
@@ -163,6 +183,7 @@ impl ExtractCmd {
                         stats.after_radius,
                         stats.clusters,
                         stats.cluster_points,
+                        stats.rescued,
                         cloud.len()
                     );
                     println!(
