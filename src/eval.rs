@@ -392,7 +392,7 @@ pub struct SceneTruthBud {
     /// Box of its visible pixels.
     #[serde(rename = "box")]
     pub bbox: [f32; 4],
-    /// Share of its pixels not hidden.
+    /// Share of its pixels the camera sees (not hidden, inside the image).
     pub visible: f64,
     /// v0..v3, metres, camera frame.
     pub vertices: [Point; 4],

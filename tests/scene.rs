@@ -5,6 +5,33 @@ use std::path::Path;
 use teabud::source::synth::scene::{Scene, SceneParams};
 
 #[test]
+fn a_bud_cut_by_the_image_border_is_not_fully_visible() {
+    // `visible` counts the pixels a bud would cover beyond the border as unseen: a bud cut
+    // to a sliver by the border is not a fully visible bud (nor a label of the dataset).
+    let p = SceneParams::default();
+    let (mut cut, mut slivers) = (0, 0);
+    for seed in [1, 2] {
+        let s = Scene::new(seed, 20, &p);
+        for k in [0, 10] {
+            for b in s.render(k).buds.iter().filter(|b| b.truncated) {
+                cut += 1;
+                assert!(
+                    b.visible < 1.0,
+                    "seed {seed} frame {k} bud {}: cut by the border, visible {}",
+                    b.id,
+                    b.visible
+                );
+                slivers += usize::from(b.pixels < 50 && b.visible < 0.3);
+            }
+        }
+    }
+    assert!(
+        cut >= 10 && slivers >= 1,
+        "{cut} buds cut, {slivers} slivers"
+    );
+}
+
+#[test]
 fn projected_truth_lies_in_its_box_and_on_the_depth_surface() {
     let p = SceneParams::default();
     let cam = p.camera;

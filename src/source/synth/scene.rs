@@ -103,7 +103,9 @@ pub struct BudTruth {
     /// Box of its visible pixels `[x1, y1, x2, y2]`, pixel edges.
     #[serde(rename = "box")]
     pub bbox: [f32; 4],
-    /// Share of its pixels not hidden by something in front (0..1).
+    /// Share of its pixels the camera sees (0..1): those not hidden by something in front,
+    /// over all it would cover, the ones beyond the image border included (a bud the border
+    /// cuts to a few pixels is not "fully visible").
     pub visible: f64,
     /// Visible pixels.
     pub pixels: usize,
@@ -323,7 +325,9 @@ impl Scene {
         }
         // Shoots and old leaves in view, splatted front to back by a z-buffer.
         let mut samples = Vec::new();
-        let mut covered: Vec<(u32, Vec<u32>)> = Vec::new();
+        // Per bud: the pixels it covers in the image, and how many it would cover beyond it.
+        let mut covered: Vec<(u32, Vec<u32>, usize)> = Vec::new();
+        let mut outside: Vec<(i64, i64)> = Vec::new();
         for (k, o) in self.objects.iter().enumerate() {
             let cc = to_cam(&o.v0);
             if cc.z < 0.1 || cc.z > 1.2 {
@@ -341,6 +345,7 @@ impl Scene {
             let spacing_mm = 0.4 * (cc.z - 0.06).max(0.05) / f64::from(cam.fx) * 1e3;
             o.shoot.sample(spacing_mm, &mut samples);
             let mut mine = Vec::new();
+            outside.clear();
             for (lp, part) in &samples {
                 if !o.bud && *part == Part::Bud {
                     continue;
@@ -353,6 +358,9 @@ impl Scene {
                 let pr = cam.project(&[q.x as f32, q.y as f32, q.z as f32]);
                 let (uu, vv) = (pr[0].round() as i64, pr[1].round() as i64);
                 if uu < 0 || vv < 0 || uu >= w as i64 || vv >= h as i64 {
+                    if o.bud {
+                        outside.push((uu, vv));
+                    }
                     continue;
                 }
                 let i = vv as usize * w + uu as usize;
@@ -376,7 +384,9 @@ impl Scene {
             if o.bud {
                 mine.sort_unstable();
                 mine.dedup();
-                covered.push((k as u32 + 1, mine));
+                outside.sort_unstable();
+                outside.dedup();
+                covered.push((k as u32 + 1, mine, outside.len()));
             }
         }
         // Colour: Lambert shading from normals of the ideal depth.
@@ -420,7 +430,7 @@ impl Scene {
         // Truth from the ideal z-buffer (before dropouts).
         let mut visible_px: Vec<(u32, Vec<u32>)> = Vec::new();
         let mut buds = Vec::new();
-        for (id, mine) in covered {
+        for (id, mine, beyond) in covered {
             let vis: Vec<u32> = mine
                 .iter()
                 .copied()
@@ -453,7 +463,7 @@ impl Scene {
                 id,
                 class: 0,
                 bbox: b,
-                visible: vis.len() as f64 / mine.len() as f64,
+                visible: vis.len() as f64 / (mine.len() + beyond) as f64,
                 pixels: vis.len(),
                 truncated: b[0] <= 0.0 || b[1] <= 0.0 || b[2] >= w as f32 || b[3] >= h as f32,
                 vertices,
