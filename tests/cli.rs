@@ -435,10 +435,10 @@ fn cloud_extract_with_the_colour_frame_gives_the_stems_base_back() {
             "--json",
         ];
         args.extend_from_slice(extra);
-        json(&teabud(&args))
+        teabud(&args)
     };
-    let plain = run(&[]);
-    let coloured = run(&["--color", color.to_str().unwrap()]);
+    let plain = json(&run(&[]));
+    let coloured = json(&run(&["--color", color.to_str().unwrap()]));
     assert_eq!(plain["stats"]["rescued"], 0);
     let rescued = coloured["stats"]["rescued"].as_u64().unwrap();
     assert!(rescued > 0);
@@ -447,17 +447,7 @@ fn cloud_extract_with_the_colour_frame_gives_the_stems_base_back() {
         plain["stats"]["cluster_points"].as_u64().unwrap() + rescued
     );
     // A colour frame of the wrong size names both files.
-    let o = teabud(&[
-        "cloud",
-        "extract",
-        depth.to_str().unwrap(),
-        "--camera",
-        camera.to_str().unwrap(),
-        "--box",
-        "179,12,230,55",
-        "--color",
-        dir.join("000000.depth.png").to_str().unwrap(),
-    ]);
+    let o = run(&["--color", depth.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("000000.depth.png"), "{e}");

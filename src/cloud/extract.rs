@@ -928,6 +928,52 @@ mod tests {
         Intrinsics::pinhole(64, 48, 60.0, 60.0, 31.5, 23.5)
     }
 
+    /// Width of the wall scene.
+    const WALL_W: usize = 96;
+    /// The box of the wall scene's tests.
+    const WALL_BOX: [f32; 4] = [24.0, 8.0, 72.0, 70.0];
+
+    /// The wall's depth in column `u`, mm: a tilted wall (the foliage).
+    fn wall_mm(u: usize) -> f64 {
+        330.0 + 0.3 * u as f64
+    }
+
+    fn on_plate(u: usize, v: usize) -> bool {
+        (36..60).contains(&u) && (20..44).contains(&v)
+    }
+
+    fn on_stem(u: usize, v: usize) -> bool {
+        (46..50).contains(&u) && (44..64).contains(&v)
+    }
+
+    /// 96 x 72 pixels of depth (mm): the wall, a plate 25 mm in front of it (the bud) and a
+    /// stem running from the plate's lower edge back into the wall.
+    fn wall_scene() -> (Intrinsics, Vec<u16>) {
+        let cam = Intrinsics::pinhole(WALL_W as u32, 72, 600.0, 600.0, 47.5, 35.5);
+        let depth = (0..WALL_W * 72)
+            .map(|k| {
+                let (u, v) = (k % WALL_W, k / WALL_W);
+                let proud = if on_plate(u, v) {
+                    25.0
+                } else if on_stem(u, v) {
+                    25.0 * (1.0 - (v - 44) as f64 / 20.0)
+                } else {
+                    0.0
+                };
+                (wall_mm(u) - proud).round() as u16
+            })
+            .collect();
+        (cam, depth)
+    }
+
+    fn wall_params() -> ExtractParams {
+        ExtractParams {
+            box_margin: 0.0,
+            min_points: 10,
+            ..ExtractParams::default()
+        }
+    }
+
     #[test]
     fn boxes_at_the_border_are_clipped_and_empty_ones_refused() {
         let cam = camera();
@@ -992,47 +1038,33 @@ mod tests {
 
     #[test]
     fn the_stem_base_by_the_foliage_comes_back_by_its_colour_and_foliage_does_not() {
-        // A tilted wall (the foliage, dark green), a plate 25 mm in front of it (the bud) and
-        // a stem running from the plate back to the wall (both pale), and beside the stem's
+        // The wall scene, the wall dark green, plate and stem pale, and beside the stem's
         // base a patch of foliage 2 mm proud of the wall: the stem's last millimetres lie
         // in the band the background step drops, and so does the patch.
-        let (w, h) = (96, 72);
-        let cam = Intrinsics::pinhole(w as u32, h as u32, 600.0, 600.0, 47.5, 35.5);
-        let wall = |u: usize| 330.0 + 0.3 * u as f64;
-        let mut depth: Vec<u16> = (0..w * h).map(|k| wall(k % w).round() as u16).collect();
-        let mut rgb: Vec<u8> = (0..w * h)
+        let (cam, mut depth) = wall_scene();
+        let w = WALL_W;
+        let patch = |u: usize, v: usize| (40..46).contains(&u) && (56..66).contains(&v);
+        let mut rgb: Vec<u8> = (0..depth.len())
             .flat_map(|k| {
                 let t = (k * 7919 % 11) as u8;
                 [40 + t, 90 + t, 25 + t / 2]
             })
             .collect();
-        let mut paint = |k: usize, c: [u8; 3]| rgb[3 * k..3 * k + 3].copy_from_slice(&c);
-        let plate = |u: usize, v: usize| (36..60).contains(&u) && (20..44).contains(&v);
-        let stem = |u: usize, v: usize| (46..50).contains(&u) && (44..64).contains(&v);
-        let patch = |u: usize, v: usize| (40..46).contains(&u) && (56..66).contains(&v);
-        for v in 0..h {
-            for u in 0..w {
-                let k = v * w + u;
-                if plate(u, v) {
-                    depth[k] = (wall(u) - 25.0).round() as u16;
-                    paint(k, [160 + (k % 5) as u8, 180, 90]);
-                } else if stem(u, v) {
-                    let t = (v - 44) as f64 / 20.0;
-                    depth[k] = (wall(u) - 25.0 * (1.0 - t)).round() as u16;
-                    paint(k, [150 + (k % 7) as u8, 170, 80]);
-                } else if patch(u, v) {
-                    depth[k] = (wall(u) - 2.0).round() as u16;
-                }
+        for (k, d) in depth.iter_mut().enumerate() {
+            let (u, v) = (k % w, k / w);
+            let c = &mut rgb[3 * k..3 * k + 3];
+            if on_plate(u, v) {
+                c.copy_from_slice(&[160 + (k % 5) as u8, 180, 90]);
+            } else if on_stem(u, v) {
+                c.copy_from_slice(&[150 + (k % 7) as u8, 170, 80]);
+            } else if patch(u, v) {
+                *d = (wall_mm(u) - 2.0).round() as u16;
             }
         }
-        let params = ExtractParams {
-            box_margin: 0.0,
-            min_points: 10,
-            ..ExtractParams::default()
-        };
+        let params = wall_params();
         let mut ex = Extractor::new();
         let mut out = Vec::new();
-        let bbox = [24.0, 8.0, 72.0, 70.0];
+        let bbox = WALL_BOX;
         let with = |rgb| DepthView {
             data: &depth,
             scale: 0.001,
@@ -1041,7 +1073,7 @@ mod tests {
         let stem_kept = |ex: &Extractor| {
             ex.cluster_pixels()
                 .iter()
-                .filter(|&&k| stem(k as usize % w, k as usize / w))
+                .filter(|&&k| on_stem(k as usize % w, k as usize / w))
                 .count()
         };
         let stats = ex
@@ -1058,7 +1090,10 @@ mod tests {
         assert_eq!(stats.rescued, 80 - depth_only);
         for &k in ex.cluster_pixels() {
             let (u, v) = (k as usize % w, k as usize / w);
-            assert!(plate(u, v) || stem(u, v), "foliage pixel ({u}, {v}) joined");
+            assert!(
+                on_plate(u, v) || on_stem(u, v),
+                "foliage pixel ({u}, {v}) joined"
+            );
         }
         assert_eq!(out.len(), stats.voxel.unwrap().points_out);
 
@@ -1079,43 +1114,23 @@ mod tests {
 
     #[test]
     fn a_shoot_joined_to_the_foliage_behind_it_is_cut_off_the_foliage() {
-        // A tilted wall (the foliage), a plate 25 mm in front of it (the bud) and a stem
-        // running from the plate back into the wall: one DBSCAN cluster without the
-        // background step, the plate and the free part of the stem with it.
-        let cam = Intrinsics::pinhole(96, 72, 600.0, 600.0, 47.5, 35.5);
-        let wall = |u: usize| 330.0 + 0.3 * u as f64;
-        let mut depth: Vec<u16> = (0..96 * 72).map(|k| wall(k % 96).round() as u16).collect();
-        for v in 20..44 {
-            for u in 36..60 {
-                depth[v * 96 + u] = (wall(u) - 25.0).round() as u16;
-            }
-        }
-        for v in 44..64 {
-            for u in 46..50 {
-                let t = (v - 44) as f64 / 20.0;
-                depth[v * 96 + u] = (wall(u) - 25.0 * (1.0 - t)).round() as u16;
-            }
-        }
+        // The wall scene: one DBSCAN cluster without the background step, the plate and the
+        // free part of the stem with it.
+        let (cam, depth) = wall_scene();
         let view = DepthView {
             data: &depth,
             scale: 0.001,
             rgb: None,
         };
-        let params = ExtractParams {
-            box_margin: 0.0,
-            min_points: 10,
-            ..ExtractParams::default()
-        };
+        let params = wall_params();
         let mut ex = Extractor::new();
         let mut out = Vec::new();
-        let bbox = [24.0, 8.0, 72.0, 70.0];
+        let bbox = WALL_BOX;
         let stats = ex.extract(view, &cam, bbox, &params, &mut out).unwrap();
         assert!(stats.background);
         let on_wall = |k: u32| {
-            let (u, v) = (k as usize % 96, k as usize / 96);
-            let plate = (36..60).contains(&u) && (20..44).contains(&v);
-            let stem = (46..50).contains(&u) && (44..64).contains(&v);
-            !(plate || stem)
+            let (u, v) = (k as usize % WALL_W, k as usize / WALL_W);
+            !(on_plate(u, v) || on_stem(u, v))
         };
         assert_eq!(
             ex.cluster_pixels().iter().filter(|&&k| on_wall(k)).count(),
