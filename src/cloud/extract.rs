@@ -639,6 +639,11 @@ impl Extractor {
         let Some(bg_model) = ColourModel::fit(background_colours) else {
             return 0;
         };
+        // A bud that does not stand out from the foliage in colour gets nothing back: its
+        // colour cannot tell its pixels from the foliage's.
+        if fg_model.separation(&bg_model) < MIN_COLOUR_SEPARATION {
+            return 0;
+        }
         let [u0, v0, u1, v1] = rect.map(|c| c as usize);
         let rw = u1 - u0;
         // 0: not a candidate, 1: candidate, 2: in the cluster.
@@ -746,11 +751,17 @@ impl Extractor {
 /// enough to bridge a stem's dropouts.
 const RESCUE_REACH_PX: usize = 2;
 
+/// Least [`ColourModel::separation`] of the cluster's and the background's colours for the
+/// colour step to run. On rendered canopy frames the median is 2.9 and 1 % of the boxes
+/// fall below 1.1; 1.5 costs nothing there, 2.0 half a point.
+const MIN_COLOUR_SEPARATION: f64 = 1.5;
+
 /// A Gaussian over RGB (0-255) for the colour step: one for the bud's cluster, one for the
 /// background ring.
 #[derive(Debug, Clone, Copy)]
 struct ColourModel {
     mean: Vector3<f64>,
+    cov: Matrix3<f64>,
     inverse: Matrix3<f64>,
     log_det: f64,
 }
@@ -776,9 +787,19 @@ impl ColourModel {
         let inverse = cov.try_inverse()?;
         Some(Self {
             mean,
+            cov,
             inverse,
             log_det: cov.determinant().ln(),
         })
+    }
+
+    /// How far apart two colour models are: the distance between their means in units of
+    /// their pooled spread (Mahalanobis, 0 for the same colour).
+    fn separation(&self, other: &Self) -> f64 {
+        let d = self.mean - other.mean;
+        ((self.cov + other.cov) * 0.5)
+            .try_inverse()
+            .map_or(0.0, |inv| d.dot(&(inv * d)).sqrt())
     }
 
     fn log_likelihood(&self, c: &Vector3<f64>) -> f64 {
@@ -1104,6 +1125,24 @@ mod tests {
         ex.extract(with(Some(&rgb)), &cam, bbox, &off, &mut out)
             .unwrap();
         assert_eq!(stem_kept(&ex), depth_only, "the step can be turned off");
+
+        // A bud barely lighter than the foliage (3 grey levels, within the foliage's own
+        // spread) gets nothing back by its colour.
+        let faint: Vec<u8> = (0..depth.len())
+            .flat_map(|k| {
+                let t = (k * 7919 % 11) as u8;
+                let lift = if on_plate(k % w, k / w) || on_stem(k % w, k / w) {
+                    3
+                } else {
+                    0
+                };
+                [40 + t + lift, 90 + t + lift, 25 + t / 2 + lift]
+            })
+            .collect();
+        let stats = ex
+            .extract(with(Some(&faint)), &cam, bbox, &params, &mut out)
+            .unwrap();
+        assert_eq!((stats.rescued, stem_kept(&ex)), (0, depth_only));
 
         let short = &rgb[..rgb.len() - 3];
         assert!(matches!(
