@@ -55,7 +55,8 @@ pub struct ExtractCmd {
     #[arg(long)]
     out: Option<PathBuf>,
     /// Write a picture here (PNG): the aligned depth (near red to far blue, black holes),
-    /// the box in white, the bud's pixels in magenta.
+    /// the box in white, the bud's pixels in magenta (those the colour step gave back in
+    /// cyan).
     #[arg(long)]
     annotate: Option<PathBuf>,
     /// Run the chain this many times and report the median time (for benchmarking).
@@ -152,6 +153,9 @@ impl ExtractCmd {
             for &k in ex.cluster_pixels() {
                 let c = &mut rgb[k as usize];
                 *c = [255, c[1] / 5, 255];
+            }
+            for &k in ex.rescued_pixels() {
+                rgb[k as usize] = [0, 255, 255];
             }
             draw_box(
                 &mut rgb,

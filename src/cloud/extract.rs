@@ -342,6 +342,8 @@ pub struct Extractor {
     cluster_pixels: Vec<u32>,
     mask: Vec<u8>,
     queue: Vec<u32>,
+    /// Pixels the colour step appended to `cluster_pixels` in the last extraction.
+    rescued: usize,
     radius: RadiusFilter,
     dbscan: Dbscan,
     voxel: VoxelFilter,
@@ -372,6 +374,11 @@ impl Extractor {
         &self.cluster
     }
 
+    /// The pixels of [`Extractor::cluster_pixels`] the colour step gave back (its tail).
+    pub fn rescued_pixels(&self) -> &[u32] {
+        &self.cluster_pixels[self.cluster_pixels.len() - self.rescued..]
+    }
+
     /// Runs the chain on `bbox` (`[x1, y1, x2, y2]`, colour pixels) of `depth`, aligned to
     /// `camera`; the bud's cloud goes into `out` (cleared first). `params` must be valid.
     pub fn extract(
@@ -385,6 +392,7 @@ impl Extractor {
         out.clear();
         self.cluster.clear();
         self.cluster_pixels.clear();
+        self.rescued = 0;
         let (w, h) = (camera.width as usize, camera.height as usize);
         if depth.data.len() != w * h {
             return Err(NoCloud::FrameMismatch {
@@ -541,6 +549,7 @@ impl Extractor {
         {
             let range = keep_lo..=keep_hi;
             stats.rescued = self.colour_rescue(depth, rgb, camera, rect, bg, range, stats.eps_m);
+            self.rescued = stats.rescued;
         }
         stats.cluster_points = self.cluster.len();
         stats.times.choose_us = lap(&mut clock);
@@ -1109,6 +1118,14 @@ mod tests {
             .unwrap();
         assert_eq!(stem_kept(&ex), 80, "every stem pixel");
         assert_eq!(stats.rescued, 80 - depth_only);
+        assert_eq!(ex.rescued_pixels().len(), stats.rescued);
+        for &k in ex.rescued_pixels() {
+            let (u, v) = (k as usize % w, k as usize / w);
+            assert!(
+                on_stem(u, v) && v >= 56,
+                "({u}, {v}) is not the stem's base"
+            );
+        }
         for &k in ex.cluster_pixels() {
             let (u, v) = (k as usize % w, k as usize / w);
             assert!(
