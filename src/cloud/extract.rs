@@ -436,9 +436,7 @@ impl Extractor {
         };
         stats.background = background.is_some();
         let foreground = |u: usize, v: usize, d: u16| match &background {
-            Some(b) => {
-                f64::from(d) * f64::from(depth.scale) < b.surface.at(u, v) - 1.5 * b.tolerance
-            }
+            Some(b) => f64::from(d) * f64::from(depth.scale) < b.band(u, v).0,
             None => true,
         };
         self.depths.clear();
@@ -666,10 +664,12 @@ impl Extractor {
                     continue;
                 }
                 let z = f64::from(d) * scale;
-                let s = bg.surface.at(u, v);
-                let dropped = z >= s - 1.5 * bg.tolerance && z < s;
+                let (front, surface) = bg.band(u, v);
+                if z < front || z >= surface {
+                    continue;
+                }
                 let c = colour(k);
-                if dropped && fg_model.log_likelihood(&c) > bg_model.log_likelihood(&c) {
+                if fg_model.log_likelihood(&c) > bg_model.log_likelihood(&c) {
                     self.mask[(v - v0) * rw + u - u0] = 1;
                 }
             }
@@ -826,6 +826,18 @@ const MAX_RING_POINTS: usize = 800;
 struct Background {
     surface: Surface,
     tolerance: f64,
+}
+
+impl Background {
+    /// Tolerances in front of the surface within which a pixel counts as background.
+    const FRONT_TOLERANCES: f64 = 1.5;
+
+    /// At pixel (u, v), metres: the depth nearer than which a pixel is foreground, and the
+    /// surface's depth. The background step drops what lies between them, and behind.
+    fn band(&self, u: usize, v: usize) -> (f64, f64) {
+        let s = self.surface.at(u, v);
+        (s - Self::FRONT_TOLERANCES * self.tolerance, s)
+    }
 }
 
 /// Pixel coordinates normalised to the box (centre 0, half-size 1), for a well-conditioned fit.
