@@ -210,6 +210,8 @@ pub struct PoseConfig {
     pub method: Method,
     /// Graph size n (3: BL1, 4: BL2).
     pub n: usize,
+    /// Arms the search's second round of hypotheses fits beyond n (0: no second round).
+    pub spare_arms: usize,
     /// Neighbours tried per query vertex.
     pub k: usize,
     /// Iteration limit T per bud.
@@ -241,6 +243,7 @@ impl Default for PoseConfig {
         Self {
             method: p.method,
             n: p.n,
+            spare_arms: p.spare_arms,
             k: p.k,
             max_iterations: p.max_iterations,
             max_points: p.max_points,
@@ -267,6 +270,7 @@ impl PoseConfig {
                 ..d
             }),
             n: self.n,
+            spare_arms: self.spare_arms,
             k: self.k,
             max_iterations: self.max_iterations,
             budget,

@@ -78,6 +78,9 @@ pub struct PoseArgs {
     /// Graph size n (vertices v0..vn): 3 for BL1, 4 for BL2.
     #[arg(long, default_value_t = 3)]
     n: usize,
+    /// Arms the search fits beyond n; the stem is chosen among all, the spares dropped.
+    #[arg(long = "spare-arms", default_value_t = PoseParams::default().spare_arms)]
+    spare_arms: usize,
     /// Neighbours tried per query vertex.
     #[arg(long, default_value_t = PoseParams::default().k)]
     k: usize,
@@ -142,6 +145,7 @@ impl PoseArgs {
             method,
             denoise,
             n: self.n,
+            spare_arms: self.spare_arms,
             k: self.k,
             max_iterations: self.max_iterations,
             budget: Duration::from_secs_f64(self.budget_ms / 1e3),

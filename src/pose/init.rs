@@ -33,15 +33,17 @@ pub enum Init {
     Multi,
     /// Ours: up to four hypotheses (geodesic rooted at the lowest point, geodesic unrooted,
     /// tips, axis), each searched and refined to a pose, tried in that order until one's stem
-    /// is confidently supported by the cloud; the best supported wins
+    /// is confidently supported by the cloud, then the four again with spare arms
+    /// ([`crate::pose::PoseParams::spare_arms`]); the best supported wins
     /// ([`crate::pose::refine::stem_support`]). Handled by the estimator.
     Hypotheses,
 }
 
 /// Most initial sets one search may get (`Multi`: geodesic, tips and axis both ways).
 pub const MAX_STARTS: usize = 4;
-/// Most tips the geodesic start handles (n <= 4: BL1 and BL2); larger graphs use `Tips`.
-const GEO_TIPS: usize = 4;
+/// Most tips the geodesic start handles (n <= 5: BL1 and BL2, each with a spare arm); larger
+/// graphs use `Tips`.
+const GEO_TIPS: usize = 5;
 /// Fraction of the axis extent, from the stem end, where v0 starts.
 const V0_FRACTION: f64 = 0.35;
 

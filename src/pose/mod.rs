@@ -68,6 +68,11 @@ pub struct PoseParams {
     pub denoise: Option<Denoise>,
     /// Graph size n: vertices v0..vn (BL1 = 3, BL2 = 4).
     pub n: usize,
+    /// Arms the search fits beyond the graph's n (our starts only; the paper's start fits n).
+    /// The stem is chosen among all arms, then the spare ones are dropped: a short, thin stem
+    /// next to a wide leaf is otherwise often left without an arm (the loss covers the leaf
+    /// with two), and no stem choice can then find it. See [`keep_arms`].
+    pub spare_arms: usize,
     /// Neighbours tried per query vertex.
     pub k: usize,
     /// Iteration limit T over all starts and hypotheses.
@@ -106,6 +111,7 @@ impl Default for PoseParams {
             method: Method::Opvsm,
             denoise: Some(Denoise::default()),
             n: 3,
+            spare_arms: 1,
             k: 8,
             max_iterations: 20_000,
             budget: Duration::from_millis(50),
@@ -170,6 +176,14 @@ const ROOTED_STEM_WEIGHT: f64 = 0.5;
 /// trying all four is kept and the median time falls from 5.5 to about 2.1 ms.
 const CONFIDENT_STEM_SUPPORT: f64 = 1.2;
 
+/// A hypothesis fitted with spare arms must have a stem supported by this much more than
+/// the first round's best to win: the graph of n arms is the shoot's own shape, and near-ties
+/// between the rounds otherwise flip with rounding (a translated noisy cloud changed pose by
+/// 10 mm). Measured on seven sets of 500-1000 clouds: margins of 0 and 0.2 within 0.8 point
+/// of each other on every set (0.2 better by 0.14 point on average); 0.3 lost 0.2-0.5 point
+/// on each of four.
+const SPARE_MARGIN: f64 = 0.2;
+
 /// Spread (metres, one standard deviation) under which a cloud is degenerate.
 const DEGENERATE_SPREAD_M: f64 = 1e-4;
 
@@ -224,6 +238,13 @@ impl PoseParams {
         let mut bad = Vec::new();
         if !(loss::MIN_VERTICES..=MAX_VERTICES).contains(&(self.n + 1)) {
             bad.push(format!("n = {} (must be 2..={})", self.n, MAX_VERTICES - 1));
+        }
+        if self.n + self.spare_arms + 1 > MAX_VERTICES {
+            bad.push(format!(
+                "n + spare_arms = {} (must be <= {})",
+                self.n + self.spare_arms,
+                MAX_VERTICES - 1
+            ));
         }
         if self.k == 0 {
             bad.push("k = 0 (must be >= 1)".into());
@@ -280,6 +301,14 @@ impl PoseParams {
     }
 }
 
+/// The graph's vertices v0..vn from a fit with spare arms: v0, the stem v1, and the n - 1
+/// arms after it in [`refine::bud_first`] order (the bud, then the leaves nearest the growth
+/// direction). Measured: keeping instead the arms that own the most points, or the longest,
+/// changed neither the correct rate nor the plane error.
+fn keep_arms(vertices: &[Point], n: usize) -> heapless::Vec<Point, MAX_VERTICES> {
+    vertices.iter().take(n + 1).copied().collect()
+}
+
 /// One hypothesis carried to the end: searched vertices, their loss, the refined pose.
 struct Fit {
     vertices: heapless::Vec<Point, MAX_VERTICES>,
@@ -300,6 +329,7 @@ impl PoseEstimator {
         params: &PoseParams,
         start: init::Init,
         up: [f64; 3],
+        spare: usize,
         deadline: Instant,
         est: &mut Estimate,
     ) -> Fit {
@@ -308,17 +338,13 @@ impl PoseEstimator {
             max_iterations: params.max_iterations,
             deadline: Some(deadline),
         };
-        let mut starts = init::initial_sets(cloud, axes, params.n, start, up, &mut self.geodesic);
+        let n = params.n + spare;
+        // A cloud too small for the spare arms is searched with the graph's n.
+        let n = if cloud.len() > n { n } else { params.n };
+        let mut starts = init::initial_sets(cloud, axes, n, start, up, &mut self.geodesic);
         if starts.is_empty() {
             // Never seen (every start handles n + 1 distinct points), but never a panic either.
-            starts = init::initial_sets(
-                cloud,
-                axes,
-                params.n,
-                init::Init::Paper,
-                up,
-                &mut self.geodesic,
-            );
+            starts = init::initial_sets(cloud, axes, n, init::Init::Paper, up, &mut self.geodesic);
         }
         let mut best: Option<search::SearchOutcome> = None;
         let mut stop = Stop::Converged;
@@ -345,10 +371,11 @@ impl PoseEstimator {
             let weight = if rooted { ROOTED_STEM_WEIGHT } else { 1.0 };
             refine::stem_first(cloud, &mut vertices, up, weight, &mut self.owners);
         }
-        let paper = Pose::from_vertices(&vertices).unwrap_or(est.pose);
+        let kept = keep_arms(&vertices, params.n);
+        let paper = Pose::from_vertices(&kept).unwrap_or(est.pose);
         let mut pose = refine::refine(
             cloud,
-            &vertices,
+            &kept,
             paper,
             params.refine,
             params.viewpoint,
@@ -387,12 +414,13 @@ impl PoseEstimator {
             let mut alt = chosen.clone();
             alt.swap(1, j);
             refine::bud_first(&mut alt);
-            let Some(paper) = Pose::from_vertices(&alt) else {
+            let kept = keep_arms(&alt, params.n);
+            let Some(paper) = Pose::from_vertices(&kept) else {
                 continue;
             };
             let p = refine::refine(
                 cloud,
-                &alt,
+                &kept,
                 paper,
                 params.refine,
                 params.viewpoint,
@@ -505,8 +533,7 @@ impl PoseEstimator {
             }
             Method::Opvsm => {
                 let single = [(params.init, params.up)];
-                let hypotheses: &[(init::Init, [f64; 3])] = if params.init == init::Init::Hypotheses
-                {
+                let starts: &[(init::Init, [f64; 3])] = if params.init == init::Init::Hypotheses {
                     &[
                         (init::Init::Geodesic, params.up),
                         (init::Init::Geodesic, [0.0; 3]),
@@ -516,15 +543,26 @@ impl PoseEstimator {
                 } else {
                     &single
                 };
+                // Each start without spare arms, then (hypotheses only) with them.
+                let rounds = if params.init == init::Init::Hypotheses && params.spare_arms > 0 {
+                    2
+                } else {
+                    1
+                };
+                let hypotheses = (0..rounds).flat_map(|r| {
+                    starts
+                        .iter()
+                        .map(move |&(s, up)| (s, up, if r == 0 { 0 } else { params.spare_arms }))
+                });
                 let mut best: Option<(f64, Fit)> = None;
-                for &(start, up) in hypotheses {
-                    let fit = self.fit(cloud, &axes, params, start, up, deadline, &mut est);
-                    let score = if hypotheses.len() > 1 {
+                for (start, up, spare) in hypotheses {
+                    let fit = self.fit(cloud, &axes, params, start, up, spare, deadline, &mut est);
+                    let score = if rounds * starts.len() > 1 {
                         fit.support
                             .unwrap_or_else(|| refine::stem_support(cloud, &fit.pose, params.up))
                     } else {
                         0.0
-                    };
+                    } - if spare > 0 { SPARE_MARGIN } else { 0.0 };
                     let stop = fit.stop;
                     if best.as_ref().is_none_or(|b| score > b.0) {
                         best = Some((score, fit));
@@ -543,8 +581,13 @@ impl PoseEstimator {
                     }
                 }
                 let (_, fit) = best.expect("at least one hypothesis");
-                est.vertices = fit.vertices;
-                est.loss = Some(fit.loss);
+                est.vertices = keep_arms(&fit.vertices, params.n);
+                // The loss of the vertices reported (the search's, when it fitted no spare).
+                est.loss = Some(if est.vertices.len() == fit.vertices.len() {
+                    fit.loss
+                } else {
+                    loss(cloud, &est.vertices).map_or(fit.loss, |l| l.total)
+                });
                 est.pose = fit.pose;
                 if params.refine == refine::Refine::Junction {
                     est.pose =
