@@ -329,7 +329,7 @@ fn junction(
     bufs: &mut RefineBuffers,
 ) -> Pose {
     let v0 = vec3(&vertices[0]);
-    let mut base = vec3(&vertices[1]);
+    let mut base = vec3(&supported_near(cloud, &vertices[1], &mut bufs.heights));
     let mut dir = paper.z();
     // The stem's direction from its end first: v0 may sit off the stem, and a line started
     // towards it would follow it.
@@ -375,11 +375,7 @@ fn junction(
     let count = heights.len();
     // A stray point (a flying pixel, a speck of noise) must not mark the bifurcation: only
     // points with neighbours count. Checked lazily, for the lowest points only.
-    let r2 = JUNCTION_NEIGHBOUR_RADIUS_M * JUNCTION_NEIGHBOUR_RADIUS_M;
-    let supported = |i: u32| {
-        let q = &cloud[i as usize];
-        cloud.iter().filter(|p| dist2(p, q) < r2).count() >= JUNCTION_NEIGHBOURS
-    };
+    let supported = |i: u32| supported(cloud, &cloud[i as usize]);
     let origin = if count >= MIN_STEM_POINTS {
         let rank = ((count as f64 * JUNCTION_QUANTILE) as usize)
             .min(63)
@@ -401,6 +397,42 @@ fn junction(
         base + dir * (v0 - base).dot(&dir)
     };
     Pose::from_axes(origin, dir, paper.x()).unwrap_or(paper)
+}
+
+/// Whether `q` has at least [`JUNCTION_NEIGHBOURS`] cloud points (itself included, when it
+/// is one) within [`JUNCTION_NEIGHBOUR_RADIUS_M`]: a point of a surface, not a stray.
+fn supported(cloud: &[Point], q: &Point) -> bool {
+    let r2 = JUNCTION_NEIGHBOUR_RADIUS_M * JUNCTION_NEIGHBOUR_RADIUS_M;
+    cloud.iter().filter(|p| dist2(p, q) < r2).count() >= JUNCTION_NEIGHBOURS
+}
+
+/// `from` when it is [`supported`], else the nearest supported cloud point (`from` itself
+/// when none is); `order` is scratch.
+///
+/// The searched stem end is the cloud's extreme point in that direction, and on a thin stem
+/// that is often a flying pixel pushed back from the stem's silhouette (3-30 mm behind
+/// it) or a speck of noise: a stem line started there leaves from beside the stem and tilts
+/// (measured: up to 6 mm off the stem's axis and Z 15-30 degrees off, with a clean fit of
+/// the same stem 1-5 degrees). Snapping it to the nearest supported point changed the
+/// correct rate by 0 to +1.1 points on each of seven sets (1 and 2 mm noise, 500-1000
+/// clouds; +0.4 on average).
+fn supported_near(cloud: &[Point], from: &Point, order: &mut Vec<(f64, u32)>) -> Point {
+    if supported(cloud, from) {
+        return *from;
+    }
+    order.clear();
+    order.extend(
+        cloud
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (f64::from(dist2(p, from)), i as u32)),
+    );
+    order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    order
+        .iter()
+        .map(|&(_, i)| cloud[i as usize])
+        .find(|p| supported(cloud, p))
+        .unwrap_or(*from)
 }
 
 /// Stem support window below the origin, and the radii of the stem core and the ring around
@@ -522,6 +554,34 @@ mod tests {
         let right0 = stem_support(&cloud, &pose([0.0, 0.0, 0.3], [0.0, -1.0, 0.0]), [0.0; 3]);
         let wrong0 = stem_support(&cloud, &pose([0.0, 0.0, 0.3], [0.0, 1.0, 0.0]), [0.0; 3]);
         assert!(right0 > wrong0 + 1.0, "{right0} vs {wrong0}");
+    }
+
+    #[test]
+    fn a_flying_pixel_for_the_stem_end_does_not_tilt_the_stem() {
+        // The searched stem end is a flying pixel 15 mm behind the stem's end: the stem line
+        // starts at the nearest supported point instead, and Z stays along the stem (started
+        // at the flying pixel, Z was 74 degrees off).
+        let (mut cloud, [v0, stem, bud, leaf]) = three_arms(3);
+        let flying = [stem[0], stem[1] + 0.0005, stem[2] + 0.015];
+        cloud.push(flying);
+        let mut order = Vec::new();
+        let snapped = supported_near(&cloud, &flying, &mut order);
+        assert!(dist2(&snapped, &stem) < 0.002f32.powi(2), "{snapped:?}");
+        assert_eq!(supported_near(&cloud, &stem, &mut order), stem);
+
+        let vertices = [v0, flying, bud, leaf];
+        let paper = Pose::from_vertices(&vertices).unwrap();
+        let mut bufs = RefineBuffers::default();
+        let p = refine(
+            &cloud,
+            &vertices,
+            paper,
+            Refine::Junction,
+            [0.0; 3],
+            &mut bufs,
+        );
+        let tilt = p.z().dot(&Vector3::new(0.0, -1.0, 0.0)).acos().to_degrees();
+        assert!(tilt < 3.0, "Z {tilt} degrees off the stem");
     }
 
     #[test]
