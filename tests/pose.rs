@@ -340,34 +340,30 @@ fn denoised_poses_follow_a_translation() {
     assert!(worst.0 < 3e-3 && worst.1 < 10.0, "{worst:?}");
 }
 
-/// Set 7 (1 mm noise), clouds 654 and 181: stems of 13 and 19 mm under leaves of 38 and
-/// 46 mm. Fitted with three arms, the search covers the leaf with two and leaves the stem
-/// without one, so every stem choice takes the leaf (Z off by more than 90 degrees). The
-/// second round's spare arm gives the stem its own.
+/// Set 7 (1 mm noise), cloud 689: a 13 mm stem beside a 33 mm leaf, seen at 0.48 m (170
+/// points after the voxel filter). Fitted with three arms, the search covers the leaf with
+/// two and leaves the stem without one, so every stem choice takes the leaf (Z off by more
+/// than 90 degrees). The second round's spare arm gives the stem its own. (A pinned case:
+/// a change elsewhere in the chain may move it; the cases the spares fix are listed by
+/// comparing `eval-pose --spare-arms 0` with the default, see docs/pose.md.)
 #[test]
 fn a_spare_arm_gives_a_short_stem_beside_a_wide_leaf_its_arm() {
+    let c = generate_one(7, 689, &CloudSynthParams::default());
+    let truth = teabud::pose::Pose::from_vertices(&c.vertices).unwrap();
     let mut e = PoseEstimator::new();
     let without = PoseParams {
         spare_arms: 0,
         ..unbounded()
     };
-    let mut flipped = 0;
-    for index in [654, 181] {
-        let c = generate_one(7, index, &CloudSynthParams::default());
-        let truth = teabud::pose::Pose::from_vertices(&c.vertices).unwrap();
-        let r = e.estimate(&c.points, &without).unwrap();
-        flipped += (Deviation::between(&r.pose, &truth).z_deg > 90.0) as usize;
+    let r = e.estimate(&c.points, &without).unwrap();
+    let d = Deviation::between(&r.pose, &truth);
+    assert!(d.z_deg > 90.0, "the case this test is for: {d:?}");
 
-        let r = e.estimate(&c.points, &unbounded()).unwrap();
-        let d = Deviation::between(&r.pose, &truth);
-        assert!(d.correct(), "cloud {index}: {d:?}");
-        // The spares are dropped: the graph's n + 1 vertices, and the loss reported is theirs.
-        assert_eq!(r.vertices.len(), 4);
-        let l = loss(e.used_cloud(), &r.vertices).unwrap();
-        assert_eq!(r.loss, Some(l.total));
-    }
-    assert!(
-        flipped > 0,
-        "the case this test is for: without spares, a leaf for the stem"
-    );
+    let r = e.estimate(&c.points, &unbounded()).unwrap();
+    let d = Deviation::between(&r.pose, &truth);
+    assert!(d.correct(), "{d:?}");
+    // The spares are dropped: the graph's n + 1 vertices, and the loss reported is theirs.
+    assert_eq!(r.vertices.len(), 4);
+    let l = loss(e.used_cloud(), &r.vertices).unwrap();
+    assert_eq!(r.loss, Some(l.total));
 }
