@@ -210,7 +210,7 @@ pub struct PoseConfig {
     pub method: Method,
     /// Graph size n (3: BL1, 4: BL2).
     pub n: usize,
-    /// Arms the search's second round of hypotheses fits beyond n (0: no second round).
+    /// Spare arms of the last start hypothesis (0: that hypothesis is not tried).
     pub spare_arms: usize,
     /// Neighbours tried per query vertex.
     pub k: usize,

@@ -343,7 +343,7 @@ fn denoised_poses_follow_a_translation() {
 /// Set 7 (1 mm noise), cloud 689: a 13 mm stem beside a 33 mm leaf, seen at 0.48 m (170
 /// points after the voxel filter). Fitted with three arms, the search covers the leaf with
 /// two and leaves the stem without one, so every stem choice takes the leaf (Z off by more
-/// than 90 degrees). The second round's spare arm gives the stem its own. (A pinned case:
+/// than 90 degrees). The last hypothesis's spare arm gives the stem its own. (A pinned case:
 /// a change elsewhere in the chain may move it; the cases the spares fix are listed by
 /// comparing `eval-pose --spare-arms 0` with the default, see docs/pose.md.)
 #[test]

@@ -33,7 +33,7 @@ pub enum Init {
     Multi,
     /// Ours: up to four hypotheses (geodesic rooted at the lowest point, geodesic unrooted,
     /// tips, axis), each searched and refined to a pose, tried in that order until one's stem
-    /// is confidently supported by the cloud, then the four again with spare arms
+    /// is confidently supported by the cloud, then the first again with spare arms
     /// ([`crate::pose::PoseParams::spare_arms`]); the best supported wins
     /// ([`crate::pose::refine::stem_support`]). Handled by the estimator.
     Hypotheses,

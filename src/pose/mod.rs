@@ -68,10 +68,11 @@ pub struct PoseParams {
     pub denoise: Option<Denoise>,
     /// Graph size n: vertices v0..vn (BL1 = 3, BL2 = 4).
     pub n: usize,
-    /// Arms the search fits beyond the graph's n (our starts only; the paper's start fits n).
-    /// The stem is chosen among all arms, then the spare ones are dropped: a short, thin stem
-    /// next to a wide leaf is otherwise often left without an arm (the loss covers the leaf
-    /// with two), and no stem choice can then find it. See [`keep_arms`].
+    /// Arms beyond the graph's n that the last start hypothesis fits ([`init::Init::Hypotheses`]
+    /// only; tried when no other hypothesis has a confidently supported stem). The stem is
+    /// chosen among all arms, then the spare ones are dropped: a short, thin stem next to a
+    /// wide leaf is otherwise often left without an arm (the loss covers the leaf with two),
+    /// and no stem choice can then find it. See [`keep_arms`]. 0: the hypothesis is not tried.
     pub spare_arms: usize,
     /// Neighbours tried per query vertex.
     pub k: usize,
@@ -177,7 +178,7 @@ const ROOTED_STEM_WEIGHT: f64 = 0.5;
 const CONFIDENT_STEM_SUPPORT: f64 = 1.2;
 
 /// A hypothesis fitted with spare arms must have a stem supported by this much more than
-/// the first round's best to win: the graph of n arms is the shoot's own shape, and near-ties
+/// the best of the starts without spares to win: the graph of n arms is the shoot's own shape, and near-ties
 /// between the rounds otherwise flip with rounding (a translated noisy cloud changed pose by
 /// 10 mm). Measured on seven sets of 500-1000 clouds: margins of 0 and 0.2 within 0.8 point
 /// of each other on every set (0.2 better by 0.14 point on average); 0.3 lost 0.2-0.5 point
@@ -532,32 +533,27 @@ impl PoseEstimator {
                 }
             }
             Method::Opvsm => {
-                let single = [(params.init, params.up)];
-                let starts: &[(init::Init, [f64; 3])] = if params.init == init::Init::Hypotheses {
-                    &[
-                        (init::Init::Geodesic, params.up),
-                        (init::Init::Geodesic, [0.0; 3]),
-                        (init::Init::Tips, params.up),
-                        (init::Init::Axis, params.up),
-                    ]
-                } else {
-                    &single
-                };
-                // Each start without spare arms, then (hypotheses only) with them.
-                let rounds = if params.init == init::Init::Hypotheses && params.spare_arms > 0 {
-                    2
-                } else {
-                    1
-                };
-                let hypotheses = (0..rounds).flat_map(|r| {
-                    starts
-                        .iter()
-                        .map(move |&(s, up)| (s, up, if r == 0 { 0 } else { params.spare_arms }))
-                });
+                let single = [(params.init, params.up, 0)];
+                // The hypotheses in order: four starts, then the first again with spare arms.
+                // (All four with spares: +0.1 point on one of four sets, -0.1 on another, for
+                // up to three more searches per hard cloud.)
+                let all = [
+                    (init::Init::Geodesic, params.up, 0),
+                    (init::Init::Geodesic, [0.0; 3], 0),
+                    (init::Init::Tips, params.up, 0),
+                    (init::Init::Axis, params.up, 0),
+                    (init::Init::Geodesic, params.up, params.spare_arms),
+                ];
+                let hypotheses: &[(init::Init, [f64; 3], usize)] =
+                    match (params.init, params.spare_arms) {
+                        (init::Init::Hypotheses, 0) => &all[..4],
+                        (init::Init::Hypotheses, _) => &all,
+                        _ => &single,
+                    };
                 let mut best: Option<(f64, Fit)> = None;
-                for (start, up, spare) in hypotheses {
+                for &(start, up, spare) in hypotheses {
                     let fit = self.fit(cloud, &axes, params, start, up, spare, deadline, &mut est);
-                    let score = if rounds * starts.len() > 1 {
+                    let score = if hypotheses.len() > 1 {
                         fit.support
                             .unwrap_or_else(|| refine::stem_support(cloud, &fit.pose, params.up))
                     } else {
