@@ -78,7 +78,8 @@ pub struct PoseArgs {
     /// Graph size n (vertices v0..vn): 3 for BL1, 4 for BL2.
     #[arg(long, default_value_t = 3)]
     n: usize,
-    /// Arms the search fits beyond n; the stem is chosen among all, the spares dropped.
+    /// Spare arms of the last start hypothesis (tried when no other has a confidently
+    /// supported stem): the stem is chosen among all arms, the spares dropped. 0: not tried.
     #[arg(long = "spare-arms", default_value_t = PoseParams::default().spare_arms)]
     spare_arms: usize,
     /// Neighbours tried per query vertex.

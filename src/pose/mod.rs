@@ -178,9 +178,9 @@ const ROOTED_STEM_WEIGHT: f64 = 0.5;
 const CONFIDENT_STEM_SUPPORT: f64 = 1.2;
 
 /// A hypothesis fitted with spare arms must have a stem supported by this much more than
-/// the best of the starts without spares to win: the graph of n arms is the shoot's own shape, and near-ties
-/// between the rounds otherwise flip with rounding (a translated noisy cloud changed pose by
-/// 10 mm). Measured on seven sets of 500-1000 clouds: margins of 0 and 0.2 within 0.8 point
+/// the best of the starts without spares to win: the graph of n arms is the shoot's own
+/// shape, and near-ties between them otherwise flip with rounding (a translated noisy cloud
+/// changed pose by 10 mm). Measured on seven sets of 500-1000 clouds: margins of 0 and 0.2 within 0.8 point
 /// of each other on every set (0.2 better by 0.14 point on average); 0.3 lost 0.2-0.5 point
 /// on each of four.
 const SPARE_MARGIN: f64 = 0.2;

@@ -427,8 +427,8 @@ fn supported(cloud: &[Point], q: &Point) -> bool {
     cloud.iter().filter(|p| dist2(p, q) < r2).count() >= JUNCTION_NEIGHBOURS
 }
 
-/// `from` when it is [`supported`], else the nearest supported cloud point (`from` itself
-/// when none is); `order` is scratch.
+/// `from` when it is [`supported`], else the nearest supported cloud point among its 64
+/// nearest (`from` itself when none is); `order` is scratch.
 ///
 /// The searched stem end is the cloud's extreme point in that direction, and on a thin stem
 /// that is often a flying pixel pushed back from the stem's silhouette (3-30 mm behind
@@ -438,6 +438,7 @@ fn supported(cloud: &[Point], q: &Point) -> bool {
 /// correct rate by 0 to +1.1 points on each of seven sets (1 and 2 mm noise, 500-1000
 /// clouds; +0.4 on average).
 fn supported_near(cloud: &[Point], from: &Point, order: &mut Vec<(f64, u32)>) -> Point {
+    const SNAP_CANDIDATES: usize = 64;
     if supported(cloud, from) {
         return *from;
     }
@@ -449,8 +450,10 @@ fn supported_near(cloud: &[Point], from: &Point, order: &mut Vec<(f64, u32)>) ->
             .map(|(i, p)| (f64::from(dist2(p, from)), i as u32)),
     );
     order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    // Bounded: on a cloud of strays, the scan would otherwise be quadratic.
     order
         .iter()
+        .take(SNAP_CANDIDATES)
         .map(|&(_, i)| cloud[i as usize])
         .find(|p| supported(cloud, p))
         .unwrap_or(*from)
