@@ -329,34 +329,42 @@ fn junction(
     bufs: &mut RefineBuffers,
 ) -> Pose {
     let end = vec3(&supported_near(cloud, &vertices[1], &mut bufs.heights));
-    let (origin, dir) = junction_pass(cloud, vec3(&vertices[0]), end, paper.z(), eye, bufs);
+    // The stem's direction from its end first: v0 may sit off the stem, and a line started
+    // towards it would follow it. Both passes start from it.
+    let start = densest_ray(cloud, end, paper.z(), bufs).unwrap_or(paper.z());
+    let (origin, dir) = junction_pass(cloud, vec3(&vertices[0]), end, start, paper.z(), eye, bufs);
     // Again, with the stem's points taken only below the junction just found: the searched
     // v0 often lies above the junction, and the first pass's stem line then takes in the
     // bases of the bud and the leaf, which lie in front of the thin stem and tilt its top
     // towards the camera. Measured on nine sets (1 and 2 mm noise, 500-1000 clouds): -0.4
     // to +1.7 points, +0.4 on average, and the median Z error lower on every set (2.3 ->
     // 1.8 degrees on one); a third pass gained nothing.
-    let (origin, dir) = junction_pass(cloud, origin + dir * BELOW_V0_M, end, paper.z(), eye, bufs);
+    let (origin, dir) = junction_pass(
+        cloud,
+        origin + dir * BELOW_V0_M,
+        end,
+        start,
+        paper.z(),
+        eye,
+        bufs,
+    );
     Pose::from_axes(origin, dir, paper.x()).unwrap_or(paper)
 }
 
-/// One pass of [`junction`]: the stem line from `end` (fitted to the points below `v0`, less
-/// [`BELOW_V0_M`]) and the bifurcation on it. Returns the origin and the direction.
+/// One pass of [`junction`]: the stem line from `end` along `start` (fitted to the points
+/// below `v0`, less [`BELOW_V0_M`], never tilting more than [`MAX_TILT_DEG`] from `like`)
+/// and the bifurcation on it. Returns the origin and the direction.
 fn junction_pass(
     cloud: &[Point],
     v0: Vector3<f64>,
     end: Vector3<f64>,
+    start: Vector3<f64>,
     like: Vector3<f64>,
     eye: Vector3<f64>,
     bufs: &mut RefineBuffers,
 ) -> (Vector3<f64>, Vector3<f64>) {
     let mut base = end;
-    let mut dir = like;
-    // The stem's direction from its end first: v0 may sit off the stem, and a line started
-    // towards it would follow it.
-    if let Some(d) = densest_ray(cloud, base, dir, bufs) {
-        dir = d;
-    }
+    let mut dir = start;
     let stem_buf = &mut bufs.stem;
     // Re-select the stem's points around the current line and refit, three times.
     for _ in 0..3 {
