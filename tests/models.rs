@@ -18,9 +18,9 @@ fn detector(name: &str) -> Detector {
     Detector::new(model)
 }
 
-#[test]
-fn the_sim_model_finds_the_buds_of_the_sample() {
-    let mut d = detector("yolov5n-cbg-sim.onnx");
+/// Recall at IoU 0.5 of the labelled buds of `samples/field`, and the detections made.
+fn sample_recall(name: &str) -> (f64, usize, usize) {
+    let mut d = detector(name);
     assert_eq!(d.model().names(), ["bl1"]);
     let truth = SceneTruth::load(&root().join("samples/field/gt.json")).unwrap();
     let (mut found, mut total, mut detections) = (0, 0, 0);
@@ -39,11 +39,31 @@ fn the_sim_model_finds_the_buds_of_the_sample() {
             );
         }
     }
-    let recall = found as f64 / total as f64;
+    (found as f64 / total as f64, total, detections)
+}
+
+#[test]
+fn the_sim_model_finds_the_buds_of_the_sample() {
+    let (recall, total, detections) = sample_recall("yolov5n-cbg-sim.onnx");
     assert!(
         recall >= 0.5,
-        "recall {recall:.2} ({found} of {total}; {detections} detections)"
+        "recall {recall:.2} of {total}; {detections} detections"
     );
+    assert!(
+        detections <= 2 * total,
+        "{detections} detections for {total} buds"
+    );
+}
+
+/// The same weights exported at 384: the model declares its input size, and the larger input
+/// finds more of the small and border-cut buds than the 320 export.
+#[test]
+fn the_384_export_runs_at_384_and_finds_more_buds() {
+    let d = detector("yolov5n-cbg-sim-384.onnx");
+    assert_eq!(d.model().input_size(), [384, 384]);
+    let (r384, total, detections) = sample_recall("yolov5n-cbg-sim-384.onnx");
+    let (r320, ..) = sample_recall("yolov5n-cbg-sim.onnx");
+    assert!(r384 > r320, "recall {r384:.3} at 384, {r320:.3} at 320");
     assert!(
         detections <= 2 * total,
         "{detections} detections for {total} buds"
