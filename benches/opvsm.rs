@@ -79,7 +79,8 @@ fn estimate_800_points(b: Bencher) {
     b.bench_local(|| {
         i = (i + 1) % cs.len();
         let r = e.estimate(&cs[i], &params).unwrap();
-        assert_eq!(r.points_used, 800);
+        // All 800 searched, less what a trim's second fit dropped.
+        assert_eq!(r.points_used + r.trimmed, 800);
         r
     });
 }

@@ -74,7 +74,11 @@ fn measure(name: &str, params: &PoseParams, dense: &[Vec<Point>]) -> Vec<Run> {
                 let e = est.estimate(&pts, params).expect("synthetic cloud");
                 best = best.min(t.elapsed().as_secs_f64());
                 it = e.iterations;
-                assert_eq!(e.points_used, size, "{name}: the voxel filter must be off");
+                assert_eq!(
+                    e.points_used + e.trimmed,
+                    size,
+                    "{name}: the voxel filter must be off"
+                );
             }
             runs.push(Run {
                 size,

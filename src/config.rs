@@ -212,6 +212,8 @@ pub struct PoseConfig {
     pub n: usize,
     /// Spare arms of the last start hypothesis (0: that hypothesis is not tried).
     pub spare_arms: usize,
+    /// Drop the points farther than this from the fitted graph and fit again, mm (0: off).
+    pub trim_mm: f64,
     /// Neighbours tried per query vertex.
     pub k: usize,
     /// Iteration limit T per bud.
@@ -244,6 +246,7 @@ impl Default for PoseConfig {
             method: p.method,
             n: p.n,
             spare_arms: p.spare_arms,
+            trim_mm: 11.0,
             k: p.k,
             max_iterations: p.max_iterations,
             max_points: p.max_points,
@@ -271,6 +274,7 @@ impl PoseConfig {
             }),
             n: self.n,
             spare_arms: self.spare_arms,
+            trim: self.trim_mm / 1e3,
             k: self.k,
             max_iterations: self.max_iterations,
             budget,

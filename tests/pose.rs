@@ -364,6 +364,12 @@ fn a_spare_arm_gives_a_short_stem_beside_a_wide_leaf_its_arm() {
     assert!(d.correct(), "{d:?}");
     // The spares are dropped: the graph's n + 1 vertices, and the loss reported is theirs.
     assert_eq!(r.vertices.len(), 4);
+    // (To the last bits: with the trim's second fit this is the search's own running loss.)
     let l = loss(e.used_cloud(), &r.vertices).unwrap();
-    assert_eq!(r.loss, Some(l.total));
+    let reported = r.loss.unwrap();
+    assert!(
+        (reported - l.total).abs() <= 1e-12 * l.total,
+        "{reported} vs {}",
+        l.total
+    );
 }

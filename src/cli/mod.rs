@@ -82,6 +82,9 @@ pub struct PoseArgs {
     /// supported stem): the stem is chosen among all arms, the spares dropped. 0: not tried.
     #[arg(long = "spare-arms", default_value_t = PoseParams::default().spare_arms)]
     spare_arms: usize,
+    /// Drop the points farther than this from the fitted graph and fit again, mm (0: off).
+    #[arg(long = "trim-mm", default_value_t = PoseParams::default().trim * 1e3)]
+    trim_mm: f64,
     /// Neighbours tried per query vertex.
     #[arg(long, default_value_t = PoseParams::default().k)]
     k: usize,
@@ -147,6 +150,7 @@ impl PoseArgs {
             denoise,
             n: self.n,
             spare_arms: self.spare_arms,
+            trim: self.trim_mm / 1e3,
             k: self.k,
             max_iterations: self.max_iterations,
             budget: Duration::from_secs_f64(self.budget_ms / 1e3),

@@ -74,6 +74,11 @@ pub struct PoseParams {
     /// wide leaf is otherwise often left without an arm (the loss covers the leaf with two),
     /// and no stem choice can then find it. See [`keep_arms`]. 0: the hypothesis is not tried.
     pub spare_arms: usize,
+    /// Points farther than this from every edge of the fitted graph are dropped and the pose
+    /// fitted again, once, metres (0: off). In a canopy the cut cloud often holds a whole
+    /// piece of another shoot or an older leaf that touches the bud; the first fit seldom
+    /// puts an arm on it, and the second fit no longer feels its pull. See [`trim_far`].
+    pub trim: f64,
     /// Neighbours tried per query vertex.
     pub k: usize,
     /// Iteration limit T over all starts and hypotheses.
@@ -113,6 +118,7 @@ impl Default for PoseParams {
             denoise: Some(Denoise::default()),
             n: 3,
             spare_arms: 1,
+            trim: 0.011,
             k: 8,
             max_iterations: 20_000,
             budget: Duration::from_millis(50),
@@ -216,6 +222,9 @@ pub struct Estimate {
     pub stop: Option<Stop>,
     /// True when the time budget or the iteration limit cut the search short.
     pub truncated: bool,
+    /// Input points dropped before the second fit for lying far from the first fit's graph
+    /// ([`PoseParams::trim`]); 0 when no second fit ran.
+    pub trimmed: usize,
     /// Time of the whole estimate: denoising, voxel filter, searches, refinement.
     pub elapsed: Duration,
 }
@@ -231,6 +240,7 @@ pub struct PoseEstimator {
     geodesic: init::Geodesic,
     denoiser: crate::cloud::denoise::RayMedian,
     denoised: Vec<Point>,
+    trimmed: Vec<Point>,
 }
 
 impl PoseParams {
@@ -282,6 +292,9 @@ impl PoseParams {
                 self.stem_axis_depth
             ));
         }
+        if !(self.trim.is_finite() && self.trim >= 0.0) {
+            bad.push(format!("trim = {} m (must be >= 0)", self.trim));
+        }
         if !self.viewpoint.iter().all(|c| c.is_finite()) {
             bad.push(format!("viewpoint = {:?} (must be finite)", self.viewpoint));
         }
@@ -300,6 +313,47 @@ impl PoseParams {
             Err(bad.join("; "))
         }
     }
+}
+
+/// The second fit runs only when at least this many points, and this share of them, are
+/// dropped (a foreign piece is 15-70 % of a cut cloud; a clean cloud's far points are a few
+/// leaf-edge points, and refitting without them only costs time)...
+const MIN_TRIMMED: usize = 10;
+const MIN_TRIMMED_SHARE: f64 = 0.1;
+/// ...at least this many are kept...
+const MIN_TRIM_KEPT: usize = 30;
+/// ...and at least this much of the budget is left.
+const MIN_TRIM_BUDGET: Duration = Duration::from_millis(1);
+
+/// The points of `points` within `within` metres of an edge v0-vj of `vertices` (all of them
+/// when there is no graph), into `out`.
+pub fn trim_far(points: &[Point], vertices: &[Point], within: f64, out: &mut Vec<Point>) {
+    out.clear();
+    if vertices.len() < 2 {
+        out.extend_from_slice(points);
+        return;
+    }
+    let v = |p: &Point| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+    let v0 = v(&vertices[0]);
+    let arms: heapless::Vec<(Vector3<f64>, f64), MAX_VERTICES> = vertices[1..]
+        .iter()
+        .map(|p| {
+            let d = v(p) - v0;
+            (d, d.norm_squared())
+        })
+        .collect();
+    let w2 = within * within;
+    out.extend(points.iter().filter(|p| {
+        let w = v(p) - v0;
+        arms.iter().any(|(d, l2)| {
+            let t = if *l2 > 0.0 {
+                (w.dot(d) / l2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (w - d * t).norm_squared() <= w2
+        })
+    }));
 }
 
 /// The graph's vertices v0..vn from a fit with spare arms: v0, the stem v1, and the n - 1
@@ -440,13 +494,61 @@ impl PoseEstimator {
         Self::default()
     }
 
-    /// The cloud handed to the last search (after voxel filter and cap).
+    /// The cloud handed to the last search (after voxel filter and cap). After a trim's
+    /// second fit that is its cloud, also in the rare case that the first fit was reported
+    /// (the second was cut by the budget or failed).
     pub fn used_cloud(&self) -> &[Point] {
         &self.cloud
     }
 
-    /// Estimates the pose of the bud in `points`.
+    /// Estimates the pose of the bud in `points`: one fit, then, when [`PoseParams::trim`] is
+    /// on and enough points lie far from the fitted graph, a second fit without them in what
+    /// is left of the budget. The second fit is reported when it completes (not cut by the
+    /// budget); otherwise the first stands.
     pub fn estimate(
+        &mut self,
+        points: &[Point],
+        params: &PoseParams,
+    ) -> Result<Estimate, EstimateError> {
+        let first = self.estimate_once(points, params)?;
+        let left = params.budget.saturating_sub(first.elapsed);
+        if params.trim <= 0.0
+            || params.method != Method::Opvsm
+            || first.truncated
+            || left < MIN_TRIM_BUDGET
+        {
+            return Ok(first);
+        }
+        let mut kept = std::mem::take(&mut self.trimmed);
+        trim_far(points, &first.vertices, params.trim, &mut kept);
+        let dropped = points.len() - kept.len();
+        let enough = MIN_TRIMMED.max((MIN_TRIMMED_SHARE * points.len() as f64) as usize);
+        let second =
+            (dropped >= enough && kept.len() >= MIN_TRIM_KEPT.max(params.n + 1)).then(|| {
+                let again = PoseParams {
+                    budget: left,
+                    trim: 0.0,
+                    ..*params
+                };
+                self.estimate_once(&kept, &again)
+            });
+        self.trimmed = kept;
+        match second {
+            Some(Ok(mut second)) if !second.truncated => {
+                second.points_in = first.points_in;
+                second.iterations += first.iterations;
+                second.searches += first.searches;
+                second.trimmed = dropped;
+                second.elapsed += first.elapsed;
+                Ok(second)
+            }
+            // No second fit, or one that failed or was cut short: the first stands.
+            _ => Ok(first),
+        }
+    }
+
+    /// One fit of the bud in `points` (no trimming).
+    fn estimate_once(
         &mut self,
         points: &[Point],
         params: &PoseParams,
@@ -524,6 +626,7 @@ impl PoseEstimator {
             searches: 0,
             stop: None,
             truncated: false,
+            trimmed: 0,
             elapsed: Duration::ZERO,
         };
         match params.method {
@@ -633,5 +736,68 @@ mod tests {
             "{:?}",
             pose.z()
         );
+    }
+
+    #[test]
+    fn trim_far_keeps_the_points_near_an_edge_and_drops_the_rest() {
+        let v = [[0.0, 0.0, 0.3], [0.0, 0.01, 0.3], [0.02, 0.0, 0.3]];
+        let points = [
+            [0.0, 0.005, 0.3],   // on the first edge
+            [0.019, 0.004, 0.3], // 4 mm from the second edge, near its end
+            [0.03, 0.0, 0.3],    // 10 mm past the second edge's end
+            [0.01, -0.006, 0.3], // 6 mm beside the second edge
+            [-0.004, 0.0, 0.3],  // 4 mm from v0
+        ];
+        let mut out = Vec::new();
+        trim_far(&points, &v, 0.005, &mut out);
+        assert_eq!(out, vec![points[0], points[1], points[4]]);
+        trim_far(&points, &v, 0.011, &mut out);
+        assert_eq!(out, points.to_vec());
+        // No graph (the PCA baseline): nothing is dropped.
+        trim_far(&points, &[], 0.005, &mut out);
+        assert_eq!(out, points.to_vec());
+    }
+
+    #[test]
+    fn a_foreign_piece_far_from_the_fitted_graph_is_trimmed_and_the_pose_refitted() {
+        let (mut cloud, [v0, ..]) = refine::three_arms(3);
+        let clean = cloud.len();
+        // A 12 x 12 mm patch of another object, 25 mm beside the shoot and 5 mm behind it.
+        for i in 0..12 {
+            for j in 0..12 {
+                cloud.push([
+                    0.025 + i as f32 * 0.001,
+                    -0.012 + j as f32 * 0.001,
+                    v0[2] + 0.005,
+                ]);
+            }
+        }
+        let mut e = PoseEstimator::new();
+        let params = PoseParams::default();
+        let est = e.estimate(&cloud, &params).unwrap();
+        assert_eq!(
+            est.trimmed,
+            cloud.len() - clean,
+            "the whole patch, nothing else"
+        );
+        assert_eq!(est.points_in, cloud.len());
+        // The refit is the fit of the shoot alone.
+        let alone = e.estimate(&cloud[..clean], &params).unwrap();
+        assert_eq!(alone.trimmed, 0);
+        let moved = (est.pose.origin - alone.pose.origin).norm();
+        assert!(moved < 0.001, "origin {moved} m from the shoot's own fit");
+        assert!(est.pose.z().dot(&alone.pose.z()) > 0.999);
+        // Off, no second fit runs.
+        let off = e
+            .estimate(
+                &cloud,
+                &PoseParams {
+                    trim: 0.0,
+                    ..params
+                },
+            )
+            .unwrap();
+        assert_eq!(off.trimmed, 0);
+        assert!(off.searches < est.searches);
     }
 }
