@@ -91,7 +91,7 @@ impl Acc {
 
 /// One edge, precomputed for distance queries.
 #[derive(Debug, Clone, Copy)]
-struct Edge {
+pub(crate) struct Edge {
     a: Point,
     e: Point,
     inv_len2: f32,
@@ -99,7 +99,7 @@ struct Edge {
 
 impl Edge {
     #[inline]
-    fn new(a: &Point, b: &Point) -> Self {
+    pub(crate) fn new(a: &Point, b: &Point) -> Self {
         let e = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
         let len2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2];
         Self {
@@ -111,7 +111,7 @@ impl Edge {
 
     /// Squared distance to the segment (the foot clamped to its ends).
     #[inline]
-    fn dist2_segment(&self, p: &Point) -> f32 {
+    pub(crate) fn dist2_segment(&self, p: &Point) -> f32 {
         let w = [p[0] - self.a[0], p[1] - self.a[1], p[2] - self.a[2]];
         let t = ((w[0] * self.e[0] + w[1] * self.e[1] + w[2] * self.e[2]) * self.inv_len2)
             .clamp(0.0, 1.0);

@@ -333,27 +333,16 @@ pub fn trim_far(points: &[Point], vertices: &[Point], within: f64, out: &mut Vec
         out.extend_from_slice(points);
         return;
     }
-    let v = |p: &Point| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-    let v0 = v(&vertices[0]);
-    let arms: heapless::Vec<(Vector3<f64>, f64), MAX_VERTICES> = vertices[1..]
+    let edges: heapless::Vec<loss::Edge, MAX_VERTICES> = vertices[1..]
         .iter()
-        .map(|p| {
-            let d = v(p) - v0;
-            (d, d.norm_squared())
-        })
+        .map(|v| loss::Edge::new(&vertices[0], v))
         .collect();
-    let w2 = within * within;
-    out.extend(points.iter().filter(|p| {
-        let w = v(p) - v0;
-        arms.iter().any(|(d, l2)| {
-            let t = if *l2 > 0.0 {
-                (w.dot(d) / l2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            (w - d * t).norm_squared() <= w2
-        })
-    }));
+    let w2 = (within * within) as f32;
+    out.extend(
+        points
+            .iter()
+            .filter(|p| edges.iter().any(|e| e.dist2_segment(p) <= w2)),
+    );
 }
 
 /// The graph's vertices v0..vn from a fit with spare arms: v0, the stem v1, and the n - 1
