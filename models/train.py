@@ -98,7 +98,7 @@ def fit(a):
     train = trainer(a.nbs)
     torch.set_num_threads(a.threads)
     train.run(
-        cfg=str(Path(a.cfg).resolve()), data=str(Path(a.data).resolve()), hyp=str(HERE / "hyp.paper.yaml"),
+        cfg=str(Path(a.cfg).resolve()), data=str(Path(a.data).resolve()), hyp=str(Path(a.hyp).resolve()),
         weights=a.weights, epochs=a.epochs, batch_size=a.batch, imgsz=a.img, device="cpu", workers=a.workers,
         project=a.project, name=a.name, exist_ok=True, seed=a.seed, noplots=False, patience=1000,
     )
@@ -162,6 +162,8 @@ def main():
     f.add_argument("--data", required=True)
     f.add_argument("--name", required=True)
     f.add_argument("--weights", default="", help="start from this checkpoint (fine-tuning); default: from scratch")
+    f.add_argument("--hyp", default=str(HERE / "hyp.paper.yaml"),
+                   help="hyperparameters; models/hyp.finetune.yaml with --weights")
     f.add_argument("--epochs", type=int, default=60)
     f.add_argument("--img", type=int, default=320)
     f.add_argument("--batch", type=int, default=16)

@@ -41,6 +41,7 @@ fn pose_json_has_the_documented_fields() {
             "loss",
             "iterations",
             "truncated",
+            "trimmed",
             "elapsed_ms",
         ] {
             assert!(v.get(key).is_some(), "{method}: missing {key}");

@@ -134,6 +134,13 @@ fn lossless_processes_every_frame_in_order() {
                 .iter()
                 .all(|b| b.pose.is_some() != b.no_pose.is_some())
         );
+        // A trim drops a minority of the cloud, and only before a pose.
+        assert!(
+            f.record
+                .buds
+                .iter()
+                .all(|b| b.trimmed == 0 || (b.pose.is_some() && b.trimmed < b.cloud_points))
+        );
     }
     assert_eq!(
         s.buds,

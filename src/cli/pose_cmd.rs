@@ -73,6 +73,7 @@ pub fn estimate_json(e: &Estimate, method: Method) -> serde_json::Value {
         "searches": e.searches,
         "stop": e.stop,
         "truncated": e.truncated,
+        "trimmed": e.trimmed,
         "elapsed_ms": e.elapsed.as_secs_f64() * 1e3,
     })
 }

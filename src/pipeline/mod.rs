@@ -411,6 +411,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
             loss: None,
             iterations: 0,
             truncated: false,
+            trimmed: 0,
             no_pose: None,
             times_ms: BudTimes {
                 extract: (t1 - t0).as_secs_f64() * 1e3,
@@ -436,6 +437,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
                         record.loss = e.loss;
                         record.iterations = e.iterations;
                         record.truncated = e.truncated;
+                        record.trimmed = e.trimmed;
                         record.pose = Some(pose_record(&e.pose, &e.picking_point));
                         pose = Some(e.pose);
                         if keep_clouds {

@@ -241,6 +241,8 @@ pub struct PoseEstimator {
     denoiser: crate::cloud::denoise::RayMedian,
     denoised: Vec<Point>,
     trimmed: Vec<Point>,
+    /// The first fit's cloud while a trim's second fit runs (restored if the first stands).
+    first_cloud: Vec<Point>,
 }
 
 impl PoseParams {
@@ -483,9 +485,8 @@ impl PoseEstimator {
         Self::default()
     }
 
-    /// The cloud handed to the last search (after voxel filter and cap). After a trim's
-    /// second fit that is its cloud, also in the rare case that the first fit was reported
-    /// (the second was cut by the budget or failed).
+    /// The cloud the reported fit searched (after the voxel filter and cap): after a trim,
+    /// the second fit's cloud when the second fit is reported, the first's otherwise.
     pub fn used_cloud(&self) -> &[Point] {
         &self.cloud
     }
@@ -510,6 +511,8 @@ impl PoseEstimator {
         }
         let mut kept = std::mem::take(&mut self.trimmed);
         trim_far(points, &first.vertices, params.trim, &mut kept);
+        // The second fit overwrites the cloud buffer; the first's is kept in case it stands.
+        std::mem::swap(&mut self.cloud, &mut self.first_cloud);
         let dropped = points.len() - kept.len();
         let enough = MIN_TRIMMED.max((MIN_TRIMMED_SHARE * points.len() as f64) as usize);
         let second =
@@ -532,7 +535,10 @@ impl PoseEstimator {
                 Ok(second)
             }
             // No second fit, or one that failed or was cut short: the first stands.
-            _ => Ok(first),
+            _ => {
+                std::mem::swap(&mut self.cloud, &mut self.first_cloud);
+                Ok(first)
+            }
         }
     }
 
@@ -770,6 +776,9 @@ mod tests {
             "the whole patch, nothing else"
         );
         assert_eq!(est.points_in, cloud.len());
+        // The cloud kept for pictures is the reported (second) fit's: no patch in it.
+        assert_eq!(e.used_cloud().len(), est.points_used);
+        assert!(e.used_cloud().iter().all(|p| p[0] < 0.0245));
         // The refit is the fit of the shoot alone.
         let alone = e.estimate(&cloud[..clean], &params).unwrap();
         assert_eq!(alone.trimmed, 0);
@@ -788,5 +797,12 @@ mod tests {
             .unwrap();
         assert_eq!(off.trimmed, 0);
         assert!(off.searches < est.searches);
+        // Too little far away (the patch cut to 4 points, under the 10 % share): the first fit
+        // stands, and so does its cloud, patch included.
+        let few = &cloud[..clean + 4];
+        let first = e.estimate(few, &params).unwrap();
+        assert_eq!(first.trimmed, 0);
+        assert_eq!(e.used_cloud().len(), first.points_used);
+        assert!(e.used_cloud().iter().any(|p| p[0] >= 0.0245));
     }
 }

@@ -77,6 +77,9 @@ pub struct BudRecord {
     pub iterations: usize,
     /// The search was cut short by its budget or the iteration limit.
     pub truncated: bool,
+    /// Points of the cloud dropped as too far from the first fit's graph before the reported
+    /// fit (`pose.trim_mm`); 0 when the first fit is reported.
+    pub trimmed: usize,
     /// Why there is no pose (no usable cloud, a degenerate cloud).
     pub no_pose: Option<String>,
     /// Stage times of the bud, ms (timing fields).
@@ -325,6 +328,7 @@ mod tests {
             loss: None,
             iterations: 0,
             truncated: false,
+            trimmed: 0,
             no_pose: Some("no cluster".into()),
             times_ms: BudTimes::default(),
         };
