@@ -273,6 +273,27 @@ pub struct SceneCheck {
     pub ideal: Summary,
     /// Pose from as many cloud-level generator clouds.
     pub generated: Summary,
+    /// Where the cut loses against the perfect cut.
+    pub cut: CutBreakdown,
+}
+
+/// What the cut with the true boxes takes that is not the bud's, and what it leaves.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CutBreakdown {
+    /// Pose from the cut's own points only (every point of another object taken out): the
+    /// accuracy of a cut that took nothing foreign but missed what it missed.
+    pub own_only: Summary,
+    /// Cuts holding points of another BL1 shoot.
+    pub with_other_bud: usize,
+    /// Cuts holding points of an older leaf.
+    pub with_older_leaf: usize,
+    /// Cuts whose pose is wrong while their own points alone give a right one, holding points
+    /// of another BL1 shoot (a cut may hold both kinds).
+    pub lost_to_other_bud: usize,
+    /// The same, holding points of an older leaf.
+    pub lost_to_older_leaf: usize,
+    /// Mean share of each bud's measured points that its cut missed, %.
+    pub own_missed_pct: f64,
 }
 
 /// Runs [`SceneCheck`] on `recordings` recordings (seeds `seed`, `seed + 1`, ..) of
@@ -291,6 +312,8 @@ pub fn scene_check(
     use crate::source::synth::scene::Scene;
     let (mut ex, mut est) = (Extractor::new(), crate::pose::PoseEstimator::new());
     let (mut rendered, mut ideal, mut no_cloud) = (Vec::new(), Vec::new(), 0);
+    let (mut own_only, mut own_cut) = (Vec::new(), Vec::new());
+    let (mut with, mut lost, mut missed) = ([0usize; 2], [0usize; 2], 0.0);
     let mut distances = Vec::new();
     let w = scene.camera.width as usize;
     let mut cloud = Vec::new();
@@ -322,10 +345,35 @@ pub fn scene_check(
                 ideal.push(Trial::of(&est.estimate(&own, &params), &truth));
                 distances.push(f64::from(d));
                 match ex.extract(view, &scene.camera, b.bbox, extract, &mut cloud) {
-                    Ok(_) => rendered.push(Trial::of(&est.estimate(&cloud, &params), &truth)),
+                    Ok(_) => {
+                        let cut = Trial::of(&est.estimate(&cloud, &params), &truth);
+                        rendered.push(cut);
+                        // The cut sorted by owner: the bud's own points, another shoot's,
+                        // an older leaf's.
+                        own_cut.clear();
+                        let mut foreign = [false; 2];
+                        for (&k, p) in ex.cluster_pixels().iter().zip(ex.cluster_points()) {
+                            match f.owner[k as usize] {
+                                o if o == b.id => own_cut.push(*p),
+                                0 => {}
+                                o => foreign[usize::from(!s.is_bud(o))] = true,
+                            }
+                        }
+                        missed += 1.0 - own_cut.len() as f64 / own.len().max(1) as f64;
+                        let clean = Trial::of(&est.estimate(&own_cut, &params), &truth);
+                        own_only.push(clean);
+                        let right = |t: &Trial| t.deviation.is_some_and(|d| d.correct());
+                        for kind in 0..2 {
+                            with[kind] += usize::from(foreign[kind]);
+                            lost[kind] +=
+                                usize::from(foreign[kind] && right(&clean) && !right(&cut));
+                        }
+                    }
                     Err(_) => {
                         no_cloud += 1;
                         rendered.push(Trial::FAILED);
+                        own_only.push(Trial::FAILED);
+                        missed += 1.0;
                     }
                 }
             }
@@ -361,6 +409,14 @@ pub fn scene_check(
         rendered: summarise("rendered frames, true boxes", &rendered),
         ideal: summarise("rendered frames, perfect cut", &ideal),
         generated: summarise("cloud generator", &generated),
+        cut: CutBreakdown {
+            own_only: summarise("rendered frames, cut's own points", &own_only),
+            with_other_bud: with[0],
+            with_older_leaf: with[1],
+            lost_to_other_bud: lost[0],
+            lost_to_older_leaf: lost[1],
+            own_missed_pct: 100.0 * missed / own_only.len().max(1) as f64,
+        },
     }
 }
 

@@ -220,3 +220,35 @@ fn a_scene_recording_reads_back_as_a_recording_and_a_dataset_exports_yolo_labels
     }
     assert!(labels > 20, "{labels} labels");
 }
+
+#[test]
+fn the_scene_check_sorts_each_cut_by_owner() {
+    let p = SceneParams::default();
+    // Owners: every bud in view is a BL1 shoot; the older leaves in front of the canopy are
+    // not.
+    let s = Scene::new(1, 8, &p);
+    let f = s.render(0);
+    assert!(f.buds.iter().all(|b| s.is_bud(b.id)));
+    assert!(!s.is_bud(0));
+    assert!(
+        f.owner.iter().any(|&o| o != 0 && !s.is_bud(o)),
+        "no older leaf in view"
+    );
+    let r = teabud::eval::scene_check(1, 2, 2, 0.9, &p, &Default::default(), &Default::default());
+    let c = &r.cut;
+    assert!(r.buds >= 20, "{} buds", r.buds);
+    // The canopy puts foreign pieces into some cuts, not into most.
+    for (with, lost) in [
+        (c.with_other_bud, c.lost_to_other_bud),
+        (c.with_older_leaf, c.lost_to_older_leaf),
+    ] {
+        assert!(
+            lost <= with && with < r.buds / 2,
+            "{with} cuts, {lost} lost"
+        );
+    }
+    assert!(c.with_other_bud + c.with_older_leaf > 0);
+    assert!((0.0..=100.0).contains(&c.own_missed_pct) && c.own_missed_pct > 0.0);
+    // Taking the foreign points out cannot be judged on fewer clouds than the cut itself.
+    assert_eq!(c.own_only.clouds, r.rendered.clouds);
+}

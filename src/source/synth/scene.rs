@@ -243,6 +243,12 @@ impl Scene {
         self.objects.iter().filter(|o| o.bud).count()
     }
 
+    /// Whether a [`SceneFrame::owner`] value is a BL1 shoot (else an older leaf, or 0: the
+    /// canopy and ground).
+    pub fn is_bud(&self, owner: u32) -> bool {
+        owner > 0 && self.objects.get(owner as usize - 1).is_some_and(|o| o.bud)
+    }
+
     /// The camera of frame `index`: position and its right, down, forward axes (world).
     fn camera(&self, index: usize, rng: &mut impl Rng) -> (Vector3<f64>, [Vector3<f64>; 3]) {
         let x = self.start_x + index as f64 * self.params.step_m;
