@@ -246,7 +246,7 @@ impl Default for PoseConfig {
             method: p.method,
             n: p.n,
             spare_arms: p.spare_arms,
-            trim_mm: 11.0,
+            trim_mm: p.trim * 1e3,
             k: p.k,
             max_iterations: p.max_iterations,
             max_points: p.max_points,

@@ -223,7 +223,8 @@ pub struct Estimate {
     /// True when the time budget or the iteration limit cut the search short.
     pub truncated: bool,
     /// Input points dropped before the second fit for lying far from the first fit's graph
-    /// ([`PoseParams::trim`]); 0 when no second fit ran.
+    /// ([`PoseParams::trim`]); 0 when the first fit is reported (no second fit ran, or it
+    /// failed or was cut short).
     pub trimmed: usize,
     /// Time of the whole estimate: denoising, voxel filter, searches, refinement.
     pub elapsed: Duration,
