@@ -769,7 +769,12 @@ mod tests {
             }
         }
         let mut e = PoseEstimator::new();
-        let params = PoseParams::default();
+        // A budget no machine reaches: under qemu the default 20 ms can leave no time for the
+        // second fit, and this test is about what the trim does, not about time.
+        let params = PoseParams {
+            budget: Duration::from_secs(60),
+            ..PoseParams::default()
+        };
         let est = e.estimate(&cloud, &params).unwrap();
         assert_eq!(
             est.trimmed,
