@@ -14,7 +14,7 @@ set -eu
 here=$(cd "$(dirname "$0")/.." && pwd)
 root=${DESTDIR:-}
 binary="$here/target/aarch64-unknown-linux-gnu/release/teabud"
-model="$here/models/yolov5n-cbg-sim.onnx"
+model="$here/models/yolov5n-cbg-sim-352x288.onnx"
 systemctl=yes
 action=install
 while [ $# -gt 0 ]; do

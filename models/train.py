@@ -4,7 +4,7 @@
     python models/train.py real OUT_DIR            # tea-shoot polygons -> YOLO boxes, split by source
     python models/train.py fit --cfg models/yolov5n-cam-bifpn-ghost.yaml --data DIR/data.yaml \
         --name NAME [--epochs 60] [--img 320] [--batch 16] [--nbs 64] [--project RUNS]
-    python models/train.py export RUNS/NAME/weights/best.pt models/NAME.onnx --img 320 --names shoot
+    python models/train.py export RUNS/NAME/weights/best.pt models/NAME.onnx --img 288 352 --names shoot
 
 From scratch: no downloaded weights (``weights=''``), the yolov5 PyPI package's trainer on the
 CPU, hyperparameters ``models/hyp.paper.yaml`` (the paper's augmentation where the trainer has a
@@ -141,7 +141,8 @@ def export(a):
         if type(m).__name__ == "Detect":
             m.export = True
     names = a.names.split(",") if a.names else list(model.names.values() if isinstance(model.names, dict) else model.names)
-    x = torch.zeros(1, 3, a.img, a.img)
+    h, w = (a.img * 2)[:2]  # S, or H W
+    x = torch.zeros(1, 3, h, w)
     torch.onnx.export(model, x, a.out, opset_version=12, input_names=["images"], output_names=["output0"],
                       dynamo=False)
     m = onnx.load(a.out)
@@ -149,7 +150,7 @@ def export(a):
         e = m.metadata_props.add()
         e.key, e.value = key, value
     onnx.save(m, a.out)
-    print(f"{a.out}: input 1x3x{a.img}x{a.img}, names {names}")
+    print(f"{a.out}: input 1x3x{h}x{w}, names {names}")
 
 
 def main():
@@ -175,7 +176,8 @@ def main():
     e = sub.add_parser("export")
     e.add_argument("weights")
     e.add_argument("out")
-    e.add_argument("--img", type=int, default=320)
+    e.add_argument("--img", type=int, nargs="+", default=[320], metavar="S | H W",
+                   help="input size: S x S, or H x W (multiples of 32; 288 352 for a 4:3 frame)")
     e.add_argument("--names", default="")
     a = p.parse_args()
     if a.cmd == "real":

@@ -182,7 +182,7 @@ impl Default for DetectConfig {
     fn default() -> Self {
         let d = DecodeParams::default();
         Self {
-            model: PathBuf::from("models/yolov5n-cbg-sim.onnx"),
+            model: PathBuf::from("models/yolov5n-cbg-sim-352x288.onnx"),
             confidence: d.confidence,
             iou: d.iou,
             max_detections: d.max_detections,

@@ -1,7 +1,8 @@
 //! The shipped detector loads in teabud and finds buds on frames it never saw.
 //!
-//! `models/yolov5n-cbg-sim.onnx` was trained on synthetic frames of `teabud synth dataset
-//! --seed 7` (scene seeds 7000..); `samples/field` is scene seed 1.
+//! `models/yolov5n-cbg-sim*.onnx` (one set of weights, three input sizes) were trained on
+//! synthetic frames of `teabud synth dataset --seed 7` (scene seeds 7000..); `samples/field`
+//! is scene seed 1.
 
 use std::path::Path;
 
@@ -42,12 +43,43 @@ fn sample_recall(name: &str) -> (f64, usize, usize) {
     (found as f64 / total as f64, total, detections)
 }
 
+/// The service's default model, as a file name under `models/`.
+fn default_model() -> String {
+    let path = teabud::config::Config::default().detect.model;
+    assert!(path.starts_with("models"), "{}", path.display());
+    path.file_name().unwrap().to_string_lossy().into_owned()
+}
+
 #[test]
-fn the_sim_model_finds_the_buds_of_the_sample() {
-    let (recall, total, detections) = sample_recall("yolov5n-cbg-sim.onnx");
+fn the_default_model_finds_the_buds_of_the_sample() {
+    let name = default_model();
+    let (recall, total, detections) = sample_recall(&name);
     assert!(
         recall >= 0.5,
         "recall {recall:.2} of {total}; {detections} detections"
+    );
+    assert!(
+        detections <= 2 * total,
+        "{detections} detections for {total} buds"
+    );
+}
+
+/// The default is the 320 export's weights at 352 x 288, the frame's 4:3 less 24 rows of
+/// padding: a 640 x 480 frame fills 352 x 264 of it, where the square 320 export spends a
+/// quarter of its input on padding for a 320 x 240 image. About the same pixels, so about the
+/// same time, and a larger image: it finds more of the sample's buds.
+#[test]
+fn the_default_model_is_the_frame_shaped_export_and_finds_more_buds_than_the_square_one() {
+    let name = default_model();
+    let d = detector(&name);
+    assert_eq!(d.model().input_size(), [352, 288]);
+    let l = teabud::detect::Letterbox::new([640, 480], d.model().input_size());
+    assert_eq!((l.scaled, l.pad), ([352, 264], [0, 12]));
+    let (rect, total, detections) = sample_recall(&name);
+    let (square, ..) = sample_recall("yolov5n-cbg-sim.onnx");
+    assert!(
+        rect > square,
+        "recall {rect:.3} at 352 x 288, {square:.3} at 320 x 320"
     );
     assert!(
         detections <= 2 * total,

@@ -2,9 +2,10 @@
 """teabud's detector against onnxruntime and a reference decode (CI runs it).
 
 For each model in tests/fixtures/models/ (YOLOv8 and YOLOv5 layouts, exported by
-tools/export_yolo_models.py) and two images, `teabud detect --raw-input --raw-output --json`
+tools/export_yolo_models.py) and the shipped default (a 352 x 288 input, so a letterbox that
+pads rows but no columns), and two images, `teabud detect --raw-input --raw-output --json`
 gives the letterboxed tensor, tract's raw output and the final boxes. onnxruntime runs the
-same tensor: the raw outputs must agree within 1e-4. A NumPy decode with the semantics of
+same tensor: the raw outputs must agree within 1e-4 + 1e-6 of their largest. A NumPy decode with the semantics of
 ultralytics' non_max_suppression (single label, class offsets of 7680, torchvision NMS: drop
 IoU > thres, max_det 300; YOLOv5: objectness filter, score = obj * cls) on onnxruntime's
 output, mapped back as ultralytics' scale_boxes does, must give the same boxes.
@@ -68,14 +69,16 @@ def letterbox_back(box, img_w, img_h, in_w, in_h):
 
 def main():
     exe = sys.argv[1] if len(sys.argv) > 1 else teabud_binary()
-    models = sorted((ROOT / "tests/fixtures/models").glob("*.onnx"))
+    models = sorted((ROOT / "tests/fixtures/models").glob("*.onnx")) + [ROOT / "models/yolov5n-cbg-sim-352x288.onnx"]
     images = [ROOT / "samples/field/000000.color.png", ROOT / "samples/field/000002.color.png"]
     failures = 0
-    # Random weights score low: a low threshold keeps enough boxes to test NMS on.
-    conf, iou = 1e-4, 0.45
+    iou = 0.45
     with tempfile.TemporaryDirectory() as tmp:
         tmp = pathlib.Path(tmp)
         for model in models:
+            # Random weights score low: a low threshold keeps enough boxes to test NMS on. The
+            # trained model's own threshold keeps its boxes clear of near-ties in score.
+            conf = 0.25 if model.parent.name == "models" else 1e-4
             sess = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"])
             sess_opts = sess.get_inputs()[0]
             _, _, in_h, in_w = sess_opts.shape
@@ -96,9 +99,11 @@ def main():
                 same = len(ours) == len(box) and all(
                     d["class_id"] == int(c) and abs(d["score"] - float(s)) < 1e-5 and np.allclose(d["box"], b, atol=1e-3)
                     for d, b, s, c in zip(ours, box, score, j))
-                ok = diff <= 1e-4 and same
+                # Outputs are network-input pixels: the f32 sums of tract and onnxruntime agree
+                # to a few ulps of the largest.
+                ok = diff <= 1e-4 + 1e-6 * float(np.abs(y).max()) and same
                 failures += not ok
-                print(f"{'ok  ' if ok else 'FAIL'} {model.name:18} {image.name}: output {list(y.shape)}, max |tract - onnxruntime| = {diff:.2e}, "
+                print(f"{'ok  ' if ok else 'FAIL'} {model.name:28} {image.name}: output {list(y.shape)}, max |tract - onnxruntime| = {diff:.2e}, "
                       f"{len(ours)} boxes, reference {len(box)}, equal: {same}")
     print(f"\n{failures} difference(s)")
     return 1 if failures else 0
