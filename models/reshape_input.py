@@ -74,32 +74,38 @@ def reshape(model, height, width):
                 continue
             rewritten += 1
             break
-    # Square inputs make [oy, ox] and (oy, 1) / (1, ox) ambiguous only within a level, where
-    # the order of the fields settles it; each level has 7 such constants.
+    # Per level: the head's reshape, the grid's two shapes, the flattened shape, [ny, nx], and
+    # the grid's rows and columns.
     if rewritten != 7 * len(STRIDES):
         raise SystemExit(f"Detect head: rewrote {rewritten} constants, expected {7 * len(STRIDES)}")
 
-    pools = [n for n in g.node if n.op_type == "AveragePool"]
-    for p in pools:
-        kernel = next(a for a in p.attribute if a.name == "kernel_shape").ints
-        level = next((s for s in STRIDES if list(kernel) in ([1, old_levels[s][1]], [old_levels[s][0], 1])), None)
+    modules = {}  # coordinate attention module -> the stride of its feature map
+    for p in (n for n in g.node if n.op_type == "AveragePool"):
+        kernel = list(next(a for a in p.attribute if a.name == "kernel_shape").ints)
+        level = next((s for s in STRIDES if kernel in ([1, old_levels[s][1]], [old_levels[s][0], 1])), None)
         if level is None:
-            raise SystemExit(f"{p.name}: kernel {list(kernel)} spans no whole feature map")
-        (oy, ox), (ny, nx) = old_levels[level], new_levels[level]
+            raise SystemExit(f"{p.name}: kernel {kernel} spans no whole feature map")
+        ny, nx = new_levels[level]
         k = [1, nx] if kernel[0] == 1 else [ny, 1]  # [1, W] pools over the width
         for a in p.attribute:
             if a.name in ("kernel_shape", "strides"):
                 a.CopyFrom(helper.make_attribute(a.name, k))
-        # The slices that split cat(pool_h, pool_w) at H and H + W, in the same module.
-        module = p.name.rsplit("/", 2)[0] + "/"
+        modules[p.name.rsplit("/", 2)[0] + "/"] = level
+    # The slices that split cat(pool_h, pool_w) at H and H + W: found first, then rewritten, so
+    # a new value equal to an old one is not rewritten twice.
+    for module, level in modules.items():
+        (oy, ox), (ny, nx) = old_levels[level], new_levels[level]
+        split = {oy: ny, oy + ox: ny + nx}
+        found = []
         for n in g.node:
             if n.op_type == "Constant" and n.name.startswith(module) and n.name.count("/") == module.count("/"):
                 v = numpy_helper.to_array(n.attribute[0].t)
-                if v.dtype.kind in "iu" and v.shape == (1,):
-                    if v[0] == oy:
-                        set_const(n, np.array([ny]))
-                    elif v[0] == oy + ox:
-                        set_const(n, np.array([ny + nx]))
+                if v.dtype.kind in "iu" and v.shape == (1,) and int(v[0]) in split:
+                    found.append((n, split[int(v[0])]))
+        if sorted(int(numpy_helper.to_array(n.attribute[0].t)[0]) for n, _ in found) != sorted(split):
+            raise SystemExit(f"{module}: expected the split constants {sorted(split)}")
+        for n, value in found:
+            set_const(n, np.array([value]))
     dims = g.input[0].type.tensor_type.shape.dim
     dims[2].dim_value, dims[3].dim_value = height, width
     out = g.output[0].type.tensor_type.shape.dim
