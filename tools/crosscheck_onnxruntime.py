@@ -6,9 +6,10 @@ tools/export_yolo_models.py) and the shipped default (a 352 x 288 input, so a le
 pads rows but no columns), and two images, `teabud detect --raw-input --raw-output --json`
 gives the letterboxed tensor, tract's raw output and the final boxes. onnxruntime runs the
 same tensor: the raw outputs must agree within 1e-4 + 1e-6 of their largest. A NumPy decode
-with the semantics of ultralytics' non_max_suppression (single label, class offsets of 7680, torchvision NMS: drop
-IoU > thres, max_det 300; YOLOv5: objectness filter, score = obj * cls) on onnxruntime's
-output, mapped back as ultralytics' scale_boxes does, must give the same boxes.
+with the semantics of ultralytics' non_max_suppression (single label, class offsets of 7680,
+torchvision NMS: drop IoU > thres, max_det 300; YOLOv5: objectness filter, score = obj *
+cls) on onnxruntime's output, mapped back as ultralytics' scale_boxes does, must give the
+same boxes.
 
 usage: python3 tools/crosscheck_onnxruntime.py [path/to/teabud]
 """
