@@ -95,6 +95,8 @@ def fit(a):
     teabud_modules.register()
     import torch
 
+    if a.frozen_bn:
+        freeze_batchnorm()
     train = trainer(a.nbs)
     torch.set_num_threads(a.threads)
     train.run(
@@ -102,6 +104,26 @@ def fit(a):
         weights=a.weights, epochs=a.epochs, batch_size=a.batch, imgsz=a.img, device="cpu", workers=a.workers,
         project=a.project, name=a.name, exist_ok=True, seed=a.seed, noplots=False, patience=1000,
     )
+
+
+def freeze_batchnorm():
+    """Every BatchNorm stays in eval mode when the trainer calls ``model.train()``: it
+    normalises with its running statistics, which no batch changes, and only its scale and
+    shift learn. For fine-tuning a checkpoint rebuilt from an export (``from_onnx.py``),
+    whose statistics come from a calibration: in training mode the first mosaic batches
+    would replace them and change every layer of the trained detector at once."""
+    import torch
+
+    train = torch.nn.Module.train
+
+    def frozen(self, mode=True):
+        train(self, mode)
+        for m in self.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                train(m, False)
+        return self
+
+    torch.nn.Module.train = frozen
 
 
 def trainer(nbs):
@@ -172,6 +194,8 @@ def main():
     f.add_argument("--threads", type=int, default=2)
     f.add_argument("--seed", type=int, default=0)
     f.add_argument("--nbs", type=int, default=64, help="nominal batch size: images per optimizer step")
+    f.add_argument("--frozen-bn", action="store_true",
+                   help="BatchNorm statistics fixed (fine-tuning a checkpoint from from_onnx.py)")
     f.add_argument("--project", default=str(Path.home() / ".cache" / "teabud" / "runs"))
     e = sub.add_parser("export")
     e.add_argument("weights")
