@@ -12,8 +12,9 @@ normalises by the batch's own statistics, and the first step would then change e
 So the BatchNorms are calibrated: one pass over `--images` training images gives each
 convolution's output mean m and deviation s per channel, and the BatchNorm gets running mean
 m, running variance s^2 - eps, weight s and bias m + the folded bias. In eval mode it then
-computes exactly the folded function; in training mode, on batches like the calibration
-images, nearly the same.
+computes exactly the folded function. The trainer's mosaic batches still differ from the
+calibration images (measured: one epoch of plain fine-tuning took sim2 val mAP50-95 from
+~0.42 to 0.248), so fine-tune with `train.py fit --frozen-bn`, which keeps these statistics.
 
 Checked before saving: the rebuilt model's decoded output equals onnxruntime's on the
 export, on a random input, to 1e-3 (pixels). Needs torch, yolov5, onnx, onnxruntime.
