@@ -36,6 +36,11 @@ def input_hw(model):
     return dims[2].dim_value, dims[3].dim_value
 
 
+def cells(height, width):
+    """Rows of the output: 3 anchors per cell of each level."""
+    return sum(3 * (height // s) * (width // s) for s in STRIDES)
+
+
 def set_const(node, value):
     node.attribute[0].t.CopyFrom(numpy_helper.from_array(value.astype(numpy_helper.to_array(node.attribute[0].t).dtype)))
 
@@ -55,9 +60,9 @@ def reshape(model, height, width):
         if n.op_type != "Constant" or not n.name.startswith(prefix):
             continue
         v = numpy_helper.to_array(n.attribute[0].t)
+        iv = v.astype(np.int64).ravel().tolist() if v.dtype.kind in "iu" else None
         for s in STRIDES:
             (oy, ox), (ny, nx) = old_levels[s], new_levels[s]
-            iv = v.astype(np.int64).ravel().tolist() if v.dtype.kind in "iu" else None
             if iv is not None and len(iv) == 5 and iv[:2] == [1, 3] and iv[3:] == [oy, ox]:
                 set_const(n, np.array([1, 3, iv[2], ny, nx]))  # (1, 3, no, ny, nx)
             elif iv is not None and len(iv) == 5 and iv[:2] == [1, 3] and iv[2:] == [oy, ox, 2]:
@@ -109,7 +114,7 @@ def reshape(model, height, width):
     dims = g.input[0].type.tensor_type.shape.dim
     dims[2].dim_value, dims[3].dim_value = height, width
     out = g.output[0].type.tensor_type.shape.dim
-    out[1].dim_value = sum(3 * ny * nx for ny, nx in new_levels.values())
+    out[1].dim_value = cells(height, width)
     del g.value_info[:]
     return model
 
@@ -124,9 +129,8 @@ def run(path, x):
 def check(path, height, width, same_as=None):
     x = np.random.default_rng(0).random((1, 3, height, width), dtype=np.float32)
     y = run(path, x)
-    cells = sum(3 * (height // st) * (width // st) for st in STRIDES)
-    if y.shape[:2] != (1, cells):
-        raise SystemExit(f"{path}: output {y.shape}, expected (1, {cells}, no)")
+    if y.shape[:2] != (1, cells(height, width)):
+        raise SystemExit(f"{path}: output {y.shape}, expected (1, {cells(height, width)}, no)")
     print(f"{path}: input 1x3x{height}x{width}, output {list(y.shape)}")
     if same_as:
         ref = run(same_as, x)

@@ -112,18 +112,11 @@ def freeze_batchnorm():
     shift learn. For fine-tuning a checkpoint rebuilt from an export (``from_onnx.py``),
     whose statistics come from a calibration: in training mode the first mosaic batches
     would replace them and change every layer of the trained detector at once."""
-    import torch
+    from torch.nn.modules.batchnorm import _BatchNorm
 
-    train = torch.nn.Module.train
-
-    def frozen(self, mode=True):
-        train(self, mode)
-        for m in self.modules():
-            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-                train(m, False)
-        return self
-
-    torch.nn.Module.train = frozen
+    train = _BatchNorm.train
+    # Module.train reaches every BatchNorm through this override, whatever mode it passes.
+    _BatchNorm.train = lambda self, mode=True: train(self, False)
 
 
 def trainer(nbs):

@@ -66,8 +66,8 @@ fn the_default_model_finds_the_buds_of_the_sample() {
 
 /// The default is the 320 export's weights at 352 x 288: the frame's 4:3 (352 x 264) and 24
 /// rows of padding, where the square 320 export spends a quarter of its input on padding
-/// around a 320 x 240 image. About the same pixels, so about the
-/// same time, and a larger image: it finds more of the sample's buds.
+/// around a 320 x 240 image. About the same pixels, so about the same time, and a larger
+/// image: it finds more of the sample's buds.
 #[test]
 fn the_default_model_is_the_frame_shaped_export_and_finds_more_buds_than_the_square_one() {
     let name = default_model();
