@@ -156,6 +156,93 @@ pub fn summarise(method: &str, trials: &[Trial]) -> Summary {
 mod tests {
     use super::*;
 
+    /// A shoot at 0.3 m (stem down the image 15 mm, bud up, leaf to the side) and a cloud
+    /// along its segments, 1 mm apart, the stem's points first.
+    fn shoot() -> ([Point; 4], Vec<Point>) {
+        let v = [
+            [0.0, 0.0, 0.3],
+            [0.0, 0.015, 0.3],
+            [0.003, -0.02, 0.3],
+            [-0.025, -0.015, 0.3],
+        ];
+        let mut cloud = Vec::new();
+        for end in [v[1], v[2], v[3]] {
+            for k in 1..=25 {
+                let t = k as f32 / 25.0;
+                cloud.push([0, 1, 2].map(|i| v[0][i] + (end[i] - v[0][i]) * t));
+            }
+        }
+        (v, cloud)
+    }
+
+    fn dev(z_deg: f64, origin_m: f64) -> Deviation {
+        Deviation {
+            z_deg,
+            origin_m,
+            plane_deg: 0.0,
+            x_same_side: true,
+        }
+    }
+
+    #[test]
+    fn wrong_poses_are_told_apart_by_what_the_cloud_holds() {
+        let (v, cloud) = shoot();
+        let miss = |c: &[Point], d: Option<Deviation>| classify_miss(c, &v, d.as_ref());
+        assert_eq!(miss(&cloud, Some(dev(3.0, 0.002))), None);
+        assert_eq!(miss(&cloud, None), Some(PoseMiss::NoPose));
+        assert_eq!(miss(&cloud, Some(dev(30.0, 0.002))), Some(PoseMiss::ZOff));
+        assert_eq!(
+            miss(&cloud, Some(dev(5.0, 0.008))),
+            Some(PoseMiss::OriginOff)
+        );
+        // Without the stem's 25 points (only the bud's and the leaf's near v0 stay).
+        assert_eq!(
+            miss(&cloud[25..], Some(dev(5.0, 0.008))),
+            Some(PoseMiss::NoStem)
+        );
+        // Half the cloud a piece 5 cm beside the shoot.
+        let mut mixed = cloud.clone();
+        mixed.extend(cloud.iter().map(|p| [p[0] + 0.05, p[1], p[2]]));
+        assert_eq!(miss(&mixed, Some(dev(30.0, 0.002))), Some(PoseMiss::Mixed));
+        // All of it there.
+        assert_eq!(
+            miss(&mixed[cloud.len()..], Some(dev(30.0, 0.002))),
+            Some(PoseMiss::WrongPiece)
+        );
+    }
+
+    #[test]
+    fn the_breakdown_counts_only_when_clouds_are_given() {
+        let (v, cloud) = shoot();
+        let truth = SceneTruth {
+            classes: vec!["bl1".into()],
+            frames: vec![SceneTruthFrame {
+                seq: 0,
+                up: [0.0, -1.0, 0.0],
+                buds: vec![SceneTruthBud {
+                    class: 0,
+                    bbox: [10.0, 10.0, 50.0, 50.0],
+                    visible: 1.0,
+                    vertices: v,
+                }],
+            }],
+        };
+        let right = Pose::from_vertices(&v).unwrap();
+        let tilted = Pose::from_axes(right.origin, right.z() + right.x(), right.x()).unwrap();
+        fn frame(pose: Pose, c: Option<&[Point]>) -> Vec<(u64, Vec<ScoredDetection<'_>>)> {
+            vec![(0, vec![([10.0, 10.0, 50.0, 50.0], 0.9, Some(pose), c)])]
+        }
+        assert_eq!(score_replay(&truth, &frame(tilted, None), 0.3).misses, None);
+        let m = score_replay(&truth, &frame(tilted, Some(&cloud)), 0.3)
+            .misses
+            .unwrap();
+        assert_eq!((m.correct, m.z_off), (0, 1));
+        let m = score_replay(&truth, &frame(right, Some(&cloud)), 0.3)
+            .misses
+            .unwrap();
+        assert_eq!(m.correct, 1);
+    }
+
     #[test]
     fn percentiles() {
         let v = [5.0, 1.0, 4.0, 2.0, 3.0];
@@ -500,10 +587,144 @@ pub struct ReplayScore {
     pub origin_mm_median: f64,
     /// Median Z error of the matched poses, degrees.
     pub z_deg_median: f64,
+    /// Why the matched buds have no correct pose, when the detections carried their clouds
+    /// (`teabud eval-replay --breakdown`).
+    pub misses: Option<MissCounts>,
 }
 
-/// One detection of a replay to score: box, score and camera-frame pose.
-pub type ScoredDetection = ([f32; 4], f32, Option<Pose>);
+/// One detection of a replay to score: box, score, camera-frame pose and, for the breakdown
+/// of wrong poses, the cloud the pose was fitted to (camera frame).
+pub type ScoredDetection<'a> = ([f32; 4], f32, Option<Pose>, Option<&'a [Point]>);
+
+/// Why a matched bud has no correct pose: what the cut cloud holds, judged against the true
+/// shoot (the segments v0-v1, v0-v2, v0-v3). The first that applies, in this order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseMiss {
+    /// No pose (no usable cloud, or a degenerate one).
+    NoPose,
+    /// At least 80 % of the cloud lies more than 12 mm from the true shoot: the cut took
+    /// another object (an older leaf in front, the shoot beside it).
+    WrongPiece,
+    /// The cloud holds (almost) no point of the true stem: Z, the stem's direction, had
+    /// nothing to rest on (the stem is hidden in the frame, outside the box, or cut away).
+    NoStem,
+    /// The stem is there, and 20-80 % of the cloud is foreign.
+    Mixed,
+    /// A clean cloud with the stem, and Z more than 15 degrees off.
+    ZOff,
+    /// A clean cloud with the stem, Z right, and the origin more than 5 mm off.
+    OriginOff,
+}
+
+/// Counts of [`PoseMiss`] over a replay's matched buds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct MissCounts {
+    /// Matched buds with a correct pose.
+    pub correct: usize,
+    /// See [`PoseMiss::NoPose`].
+    pub no_pose: usize,
+    /// See [`PoseMiss::WrongPiece`].
+    pub wrong_piece: usize,
+    /// See [`PoseMiss::NoStem`].
+    pub no_stem: usize,
+    /// See [`PoseMiss::Mixed`].
+    pub mixed: usize,
+    /// See [`PoseMiss::ZOff`].
+    pub z_off: usize,
+    /// See [`PoseMiss::OriginOff`].
+    pub origin_off: usize,
+}
+
+impl MissCounts {
+    fn add(&mut self, miss: Option<PoseMiss>) {
+        let slot = match miss {
+            None => &mut self.correct,
+            Some(PoseMiss::NoPose) => &mut self.no_pose,
+            Some(PoseMiss::WrongPiece) => &mut self.wrong_piece,
+            Some(PoseMiss::NoStem) => &mut self.no_stem,
+            Some(PoseMiss::Mixed) => &mut self.mixed,
+            Some(PoseMiss::ZOff) => &mut self.z_off,
+            Some(PoseMiss::OriginOff) => &mut self.origin_off,
+        };
+        *slot += 1;
+    }
+
+    /// The counts with a label each, in [`PoseMiss`] order after the correct ones.
+    pub fn rows(&self) -> [(&'static str, usize); 7] {
+        [
+            ("correct", self.correct),
+            ("no pose", self.no_pose),
+            (
+                "wrong piece (>= 80 % of the cloud off the shoot)",
+                self.wrong_piece,
+            ),
+            ("no stem in the cloud", self.no_stem),
+            ("stem in the cloud, 20-80 % foreign", self.mixed),
+            ("clean cloud with stem: Z > 15 deg off", self.z_off),
+            ("clean cloud with stem: origin > 5 mm off", self.origin_off),
+        ]
+    }
+}
+
+/// A cloud point belongs to the shoot when it lies this close to one of its segments...
+const SHOOT_REACH_M: f32 = 0.012;
+/// ...and to the stem when this close to the stem's segment (and nearer it than to the bud's
+/// and the leaf's; the stem is 0.8-1.5 mm in radius, the depth noise about 1 mm).
+const STEM_REACH_M: f32 = 0.0025;
+/// A cloud with at most this many stem points has no stem.
+const MAX_STEMLESS_POINTS: usize = 2;
+
+/// Why a pose is wrong, or None when it is correct (`dev` None: no pose). `truth` is v0..v3
+/// of the true shoot, `cloud` the points the pose was fitted to, both in one frame.
+pub fn classify_miss(
+    cloud: &[Point],
+    truth: &[Point; 4],
+    dev: Option<&Deviation>,
+) -> Option<PoseMiss> {
+    let dev = match dev {
+        None => return Some(PoseMiss::NoPose),
+        Some(d) if d.correct() => return None,
+        Some(d) => d,
+    };
+    let seg = |p: &Point, a: &Point, b: &Point| {
+        let ab = [0, 1, 2].map(|i| b[i] - a[i]);
+        let ap = [0, 1, 2].map(|i| p[i] - a[i]);
+        let len2: f32 = ab.iter().map(|x| x * x).sum();
+        let t = if len2 > 0.0 {
+            (ap.iter().zip(&ab).map(|(x, y)| x * y).sum::<f32>() / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        ap.iter()
+            .zip(&ab)
+            .map(|(x, y)| (x - t * y).powi(2))
+            .sum::<f32>()
+            .sqrt()
+    };
+    let (mut foreign, mut stem) = (0usize, 0usize);
+    for p in cloud {
+        let ds = seg(p, &truth[1], &truth[0]);
+        let other = seg(p, &truth[0], &truth[2]).min(seg(p, &truth[0], &truth[3]));
+        if ds.min(other) > SHOOT_REACH_M {
+            foreign += 1;
+        } else if ds <= STEM_REACH_M && ds < other {
+            stem += 1;
+        }
+    }
+    let share = foreign as f64 / cloud.len().max(1) as f64;
+    Some(if share >= 0.8 {
+        PoseMiss::WrongPiece
+    } else if stem <= MAX_STEMLESS_POINTS {
+        PoseMiss::NoStem
+    } else if share >= 0.2 {
+        PoseMiss::Mixed
+    } else if dev.z_deg > crate::pose::frame::CORRECT_Z_DEG {
+        PoseMiss::ZOff
+    } else {
+        PoseMiss::OriginOff
+    })
+}
 
 /// Scores frames' detections and camera-frame poses against the truth. `frames` holds per
 /// frame its `seq` and its detections; true buds that are not labelled
@@ -511,7 +732,7 @@ pub type ScoredDetection = ([f32; 4], f32, Option<Pose>);
 /// false positive either.
 pub fn score_replay(
     truth: &SceneTruth,
-    frames: &[(u64, Vec<ScoredDetection>)],
+    frames: &[(u64, Vec<ScoredDetection<'_>>)],
     min_visible: f64,
 ) -> ReplayScore {
     use crate::detect::decode::iou;
@@ -520,6 +741,11 @@ pub fn score_replay(
     let (mut truth_buds, mut detections, mut matched, mut poses, mut correct) = (0, 0, 0, 0, 0);
     let (mut origin, mut z) = (Vec::new(), Vec::new());
     let mut scored = 0;
+    // The breakdown of wrong poses, when the detections carry their clouds.
+    let mut misses = frames
+        .iter()
+        .any(|(_, d)| d.iter().any(|x| x.3.is_some()))
+        .then(MissCounts::default);
     for (seq, dets) in frames {
         let Some(t) = by_seq.get(seq) else { continue };
         scored += 1;
@@ -529,7 +755,7 @@ pub fn score_replay(
         let mut order: Vec<usize> = (0..dets.len()).collect();
         order.sort_by(|&a, &b| dets[b].1.total_cmp(&dets[a].1));
         for i in order {
-            let (bbox, _, pose) = &dets[i];
+            let (bbox, _, pose, cloud) = &dets[i];
             let best = (0..t.buds.len())
                 .filter(|&j| !taken[j])
                 .map(|j| (j, iou(bbox, &t.buds[j].bbox)))
@@ -543,12 +769,18 @@ pub fn score_replay(
                     }
                     detections += 1;
                     matched += 1;
+                    let mut dev = None;
                     if let (Some(p), Some(tp)) = (pose, Pose::from_vertices(&t.buds[j].vertices)) {
                         poses += 1;
                         let d = Deviation::between(p, &tp);
                         correct += usize::from(d.correct());
                         origin.push(d.origin_m * 1e3);
                         z.push(d.z_deg);
+                        dev = Some(d);
+                    }
+                    if let Some(m) = misses.as_mut() {
+                        let v = &t.buds[j].vertices;
+                        m.add(classify_miss(cloud.unwrap_or(&[]), v, dev.as_ref()));
                     }
                 }
                 None => detections += 1,
@@ -574,6 +806,7 @@ pub fn score_replay(
         pose_correct_of_truth: ratio(correct, truth_buds),
         origin_mm_median: percentile(&origin, 0.5),
         z_deg_median: percentile(&z, 0.5),
+        misses,
     }
 }
 

@@ -42,6 +42,7 @@ fn pose_json_has_the_documented_fields() {
             "iterations",
             "truncated",
             "trimmed",
+            "stem_support",
             "elapsed_ms",
         ] {
             assert!(v.get(key).is_some(), "{method}: missing {key}");
@@ -62,8 +63,11 @@ fn pose_json_has_the_documented_fields() {
         if method == "opvsm" {
             assert_eq!(v["vertices"].as_array().unwrap().len(), 4);
             assert!(v["loss"].as_f64().unwrap() > 0.0);
+            let s = v["stem_support"].as_f64().unwrap();
+            assert!((-1.0..=1.0).contains(&s), "{s}");
         } else {
             assert!(v["loss"].is_null());
+            assert!(v["stem_support"].is_null());
         }
     }
 }
@@ -571,6 +575,37 @@ fn eval_replay_json_has_the_documented_keys() {
         v["summary"]["captured"].as_u64(),
         v["summary"]["processed"].as_u64()
     );
+    // No breakdown unless asked for.
+    assert!(v["score"]["misses"].is_null());
+}
+
+#[test]
+fn eval_replay_breakdown_accounts_for_every_matched_bud() {
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");
+    let v = json(&teabud(&[
+        "eval-replay",
+        sample.to_str().unwrap(),
+        "--detector",
+        "truth",
+        "--breakdown",
+        "--json",
+    ]));
+    let m = &v["score"]["misses"];
+    let keys = [
+        "correct",
+        "no_pose",
+        "wrong_piece",
+        "no_stem",
+        "mixed",
+        "z_off",
+        "origin_off",
+    ];
+    let total: u64 = keys.iter().map(|k| m[k].as_u64().unwrap()).sum();
+    assert_eq!(total, v["score"]["matched"].as_u64().unwrap());
+    let rate = m["correct"].as_u64().unwrap() as f64 / total as f64;
+    assert!((rate - v["pose_correct_rate"].as_f64().unwrap()).abs() < 1e-12);
+    // The sample has buds whose stem the camera does not see (hidden behind their leaf).
+    assert!(m["no_stem"].as_u64().unwrap() > 0, "{m}");
 }
 
 #[test]

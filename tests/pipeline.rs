@@ -141,6 +141,17 @@ fn lossless_processes_every_frame_in_order() {
                 .iter()
                 .all(|b| b.trimmed == 0 || (b.pose.is_some() && b.trimmed < b.cloud_points))
         );
+        // Every pose says how clearly its stem was seen, in -1..1; no pose, no value.
+        assert!(
+            f.record
+                .buds
+                .iter()
+                .all(|b| match (&b.pose, b.stem_support) {
+                    (Some(_), Some(s)) => (-1.0..=1.0).contains(&s),
+                    (None, None) => true,
+                    _ => false,
+                })
+        );
     }
     assert_eq!(
         s.buds,

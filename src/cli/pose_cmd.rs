@@ -74,6 +74,7 @@ pub fn estimate_json(e: &Estimate, method: Method) -> serde_json::Value {
         "stop": e.stop,
         "truncated": e.truncated,
         "trimmed": e.trimmed,
+        "stem_support": e.stem_support,
         "elapsed_ms": e.elapsed.as_secs_f64() * 1e3,
     })
 }

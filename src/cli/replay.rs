@@ -96,6 +96,10 @@ pub struct EvalReplayCmd {
     /// True buds less visible than this are not counted (the YOLO labels' threshold).
     #[arg(long = "min-visible", default_value_t = 0.3)]
     min_visible: f64,
+    /// Break the matched buds' wrong poses down by what their cloud holds against the true
+    /// shoot (another object, no stem, foreign points, Z or origin off); JSON key `misses`.
+    #[arg(long)]
+    breakdown: bool,
     /// Print the scores as JSON.
     #[arg(long)]
     json: bool,
@@ -315,6 +319,7 @@ impl EvalReplayCmd {
             policy: Some(Policy::Lossless),
             up_by_seq: truth.frames.iter().map(|f| (f.seq, f.up)).collect(),
             max_frames: self.args.max_frames,
+            keep_clouds: self.breakdown,
             ..Default::default()
         };
         let stop = stop_on_signals()?;
@@ -335,7 +340,11 @@ impl EvalReplayCmd {
                     .buds
                     .iter()
                     .zip(&f.camera_poses)
-                    .map(|(b, p)| (b.bbox, b.score, *p))
+                    .zip(f.clouds.iter().map(Some).chain(std::iter::repeat(None)))
+                    .map(|((b, p), c)| {
+                        let cloud = c.and_then(Option::as_ref).map(|c| &c.points[..]);
+                        (b.bbox, b.score, *p, cloud)
+                    })
                     .collect();
                 (f.record.seq, dets)
             })
@@ -365,6 +374,12 @@ impl EvalReplayCmd {
                 "matched poses: origin error median {:.2} mm, Z error median {:.2} deg",
                 score.origin_mm_median, score.z_deg_median
             );
+            if let Some(m) = &score.misses {
+                println!("the matched buds' poses, by what their cloud holds (--breakdown):");
+                for (label, n) in m.rows() {
+                    println!("  {n:5}  {label}");
+                }
+            }
             print_summary(&summary);
         }
         Ok(ExitCode::SUCCESS)

@@ -412,6 +412,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
             iterations: 0,
             truncated: false,
             trimmed: 0,
+            stem_support: None,
             no_pose: None,
             times_ms: BudTimes {
                 extract: (t1 - t0).as_secs_f64() * 1e3,
@@ -438,6 +439,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
                         record.iterations = e.iterations;
                         record.truncated = e.truncated;
                         record.trimmed = e.trimmed;
+                        record.stem_support = e.stem_support;
                         record.pose = Some(pose_record(&e.pose, &e.picking_point));
                         pose = Some(e.pose);
                         if keep_clouds {

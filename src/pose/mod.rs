@@ -226,6 +226,11 @@ pub struct Estimate {
     /// ([`PoseParams::trim`]); 0 when the first fit is reported (no second fit ran, or it
     /// failed or was cut short).
     pub trimmed: usize,
+    /// How well the cloud shows a stem below the reported origin, along -Z
+    /// ([`refine::stem_core_contrast`], -1..1): near 1 when the points 2-12 mm below the origin
+    /// lie on a thin line (a stem was seen), 0 or less when there are none or they spread
+    /// (the stem is hidden and Z is a guess). None for the PCA baseline.
+    pub stem_support: Option<f64>,
     /// Time of the whole estimate: denoising, voxel filter, searches, refinement.
     pub elapsed: Duration,
 }
@@ -623,6 +628,7 @@ impl PoseEstimator {
             stop: None,
             truncated: false,
             trimmed: 0,
+            stem_support: None,
             elapsed: Duration::ZERO,
         };
         match params.method {
@@ -691,6 +697,7 @@ impl PoseEstimator {
                 if !est.truncated {
                     est.stop = Some(fit.stop);
                 }
+                est.stem_support = Some(refine::stem_core_contrast(cloud, &est.pose));
             }
         }
         est.picking_point = est.pose.picking_point(params.picking_distance);

@@ -479,6 +479,18 @@ const SUPPORT_RAMP_M: f64 = 0.0005;
 /// "stem" is a leaf or a bud has the ring full. Score: (core - ring) / (core + ring + 1),
 /// in -1..1, plus the cosine between Z and `up` (shoots grow upwards; zero `up`: no term).
 pub fn stem_support(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> f64 {
+    let up = Vector3::from(up);
+    let upward = if up.norm() > 0.0 {
+        pose.z().dot(&up.normalize())
+    } else {
+        0.0
+    };
+    stem_core_contrast(cloud, pose) + upward
+}
+
+/// The cloud's half of [`stem_support`]: (core - ring) / (core + ring + 1), in -1..1, of the
+/// points 2-12 mm below the origin along -Z (core: within 2 mm of the line, ring: 2-6 mm).
+pub fn stem_core_contrast(cloud: &[Point], pose: &Pose) -> f64 {
     let (o, z) = (pose.origin, pose.z());
     let (mut core, mut ring) = (0.0f64, 0.0f64);
     // Soft membership (a 0.5 mm ramp at every border), so that a point moved by rounding
@@ -496,13 +508,7 @@ pub fn stem_support(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> f64 {
         core += along * c;
         ring += along * (1.0 - c) * ramp(SUPPORT_RING_M - d);
     }
-    let up = Vector3::from(up);
-    let upward = if up.norm() > 0.0 {
-        z.dot(&up.normalize())
-    } else {
-        0.0
-    };
-    (core - ring) / (core + ring + 1.0) + upward
+    (core - ring) / (core + ring + 1.0)
 }
 
 /// Moves the origin `depth` metres away from the camera at `eye`, across Z: from the line

@@ -80,6 +80,9 @@ pub struct BudRecord {
     /// Points of the cloud dropped as too far from the first fit's graph before the reported
     /// fit (`pose.trim_mm`); 0 when the first fit is reported.
     pub trimmed: usize,
+    /// How clearly the cloud shows a stem below the origin (-1..1, see
+    /// [`crate::pose::Estimate::stem_support`]); null without a pose.
+    pub stem_support: Option<f64>,
     /// Why there is no pose (no usable cloud, a degenerate cloud).
     pub no_pose: Option<String>,
     /// Stage times of the bud, ms (timing fields).
@@ -329,6 +332,7 @@ mod tests {
             iterations: 0,
             truncated: false,
             trimmed: 0,
+            stem_support: None,
             no_pose: Some("no cluster".into()),
             times_ms: BudTimes::default(),
         };
