@@ -687,28 +687,19 @@ pub fn classify_miss(
         Some(d) if d.correct() => return None,
         Some(d) => d,
     };
-    let seg = |p: &Point, a: &Point, b: &Point| {
-        let ab = [0, 1, 2].map(|i| b[i] - a[i]);
-        let ap = [0, 1, 2].map(|i| p[i] - a[i]);
-        let len2: f32 = ab.iter().map(|x| x * x).sum();
-        let t = if len2 > 0.0 {
-            (ap.iter().zip(&ab).map(|(x, y)| x * y).sum::<f32>() / len2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        ap.iter()
-            .zip(&ab)
-            .map(|(x, y)| (x - t * y).powi(2))
-            .sum::<f32>()
-            .sqrt()
-    };
+    use crate::pose::loss::Edge;
+    let stem_edge = Edge::new(&truth[1], &truth[0]);
+    let (bud, leaf) = (
+        Edge::new(&truth[0], &truth[2]),
+        Edge::new(&truth[0], &truth[3]),
+    );
     let (mut foreign, mut stem) = (0usize, 0usize);
     for p in cloud {
-        let ds = seg(p, &truth[1], &truth[0]);
-        let other = seg(p, &truth[0], &truth[2]).min(seg(p, &truth[0], &truth[3]));
-        if ds.min(other) > SHOOT_REACH_M {
+        let ds = stem_edge.dist2_segment(p);
+        let other = bud.dist2_segment(p).min(leaf.dist2_segment(p));
+        if ds.min(other) > SHOOT_REACH_M * SHOOT_REACH_M {
             foreign += 1;
-        } else if ds <= STEM_REACH_M && ds < other {
+        } else if ds <= STEM_REACH_M * STEM_REACH_M && ds < other {
             stem += 1;
         }
     }
