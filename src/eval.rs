@@ -232,15 +232,17 @@ mod tests {
         fn frame(pose: Pose, c: Option<&[Point]>) -> Vec<(u64, Vec<ScoredDetection<'_>>)> {
             vec![(0, vec![([10.0, 10.0, 50.0, 50.0], 0.9, Some(pose), c)])]
         }
-        assert_eq!(score_replay(&truth, &frame(tilted, None), 0.3).misses, None);
-        let m = score_replay(&truth, &frame(tilted, Some(&cloud)), 0.3)
-            .misses
-            .unwrap();
+        let none = score_replay(&truth, &frame(tilted, None), 0.3);
+        assert_eq!((none.misses, none.wrong_poses), (None, None));
+        let score = score_replay(&truth, &frame(tilted, Some(&cloud)), 0.3);
+        let m = score.misses.unwrap();
         assert_eq!((m.correct, m.z_off), (0, 1));
-        let m = score_replay(&truth, &frame(right, Some(&cloud)), 0.3)
-            .misses
-            .unwrap();
-        assert_eq!(m.correct, 1);
+        let w = &score.wrong_poses.unwrap()[0];
+        assert_eq!((w.seq, w.miss), (0, PoseMiss::ZOff));
+        assert!((w.z_deg.unwrap() - 45.0).abs() < 1e-9 && w.origin_mm.unwrap() < 1e-9);
+        let score = score_replay(&truth, &frame(right, Some(&cloud)), 0.3);
+        assert_eq!(score.misses.unwrap().correct, 1);
+        assert_eq!(score.wrong_poses, Some(vec![]));
     }
 
     #[test]
@@ -590,6 +592,26 @@ pub struct ReplayScore {
     /// Why the matched buds have no correct pose, when the detections carried their clouds
     /// (`teabud eval-replay --breakdown`).
     pub misses: Option<MissCounts>,
+    /// The matched buds without a correct pose, one by one, with the same breakdown (frame
+    /// and box, to find them in `teabud replay --annotate` pictures and `--save-clouds`
+    /// PLYs of the same recording).
+    pub wrong_poses: Option<Vec<WrongPose>>,
+}
+
+/// One matched bud without a correct pose.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct WrongPose {
+    /// The frame's `seq`.
+    pub seq: u64,
+    /// The detection's box, colour image pixels.
+    #[serde(rename = "box")]
+    pub bbox: [f32; 4],
+    /// Why, by what its cloud holds.
+    pub miss: PoseMiss,
+    /// Z error, degrees (None without a pose).
+    pub z_deg: Option<f64>,
+    /// Origin error, mm (None without a pose).
+    pub origin_mm: Option<f64>,
 }
 
 /// One detection of a replay to score: box, score, camera-frame pose and, for the breakdown
@@ -733,10 +755,9 @@ pub fn score_replay(
     let (mut origin, mut z) = (Vec::new(), Vec::new());
     let mut scored = 0;
     // The breakdown of wrong poses, when the detections carry their clouds.
-    let mut misses = frames
-        .iter()
-        .any(|(_, d)| d.iter().any(|x| x.3.is_some()))
-        .then(MissCounts::default);
+    let breakdown = frames.iter().any(|(_, d)| d.iter().any(|x| x.3.is_some()));
+    let mut misses = breakdown.then(MissCounts::default);
+    let mut wrong_poses = breakdown.then(Vec::new);
     for (seq, dets) in frames {
         let Some(t) = by_seq.get(seq) else { continue };
         scored += 1;
@@ -769,9 +790,19 @@ pub fn score_replay(
                         z.push(d.z_deg);
                         dev = Some(d);
                     }
-                    if let Some(m) = misses.as_mut() {
+                    if let (Some(m), Some(w)) = (misses.as_mut(), wrong_poses.as_mut()) {
                         let v = &t.buds[j].vertices;
-                        m.add(classify_miss(cloud.unwrap_or(&[]), v, dev.as_ref()));
+                        let miss = classify_miss(cloud.unwrap_or(&[]), v, dev.as_ref());
+                        m.add(miss);
+                        if let Some(miss) = miss {
+                            w.push(WrongPose {
+                                seq: *seq,
+                                bbox: *bbox,
+                                miss,
+                                z_deg: dev.map(|d| d.z_deg),
+                                origin_mm: dev.map(|d| d.origin_m * 1e3),
+                            });
+                        }
                     }
                 }
                 None => detections += 1,
@@ -798,6 +829,7 @@ pub fn score_replay(
         origin_mm_median: percentile(&origin, 0.5),
         z_deg_median: percentile(&z, 0.5),
         misses,
+        wrong_poses,
     }
 }
 

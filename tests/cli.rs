@@ -576,7 +576,7 @@ fn eval_replay_json_has_the_documented_keys() {
         v["summary"]["processed"].as_u64()
     );
     // No breakdown unless asked for.
-    assert!(v["score"]["misses"].is_null());
+    assert!(v["score"]["misses"].is_null() && v["score"]["wrong_poses"].is_null());
 }
 
 #[test]
@@ -606,6 +606,11 @@ fn eval_replay_breakdown_accounts_for_every_matched_bud() {
     assert!((rate - v["pose_correct_rate"].as_f64().unwrap()).abs() < 1e-12);
     // The sample has buds whose stem the camera does not see (hidden behind their leaf).
     assert!(m["no_stem"].as_u64().unwrap() > 0, "{m}");
+    // One entry per wrong pose, each with its class.
+    let wrong = v["score"]["wrong_poses"].as_array().unwrap();
+    assert_eq!(wrong.len() as u64, total - m["correct"].as_u64().unwrap());
+    let no_stem = wrong.iter().filter(|w| w["miss"] == "no_stem").count() as u64;
+    assert_eq!(no_stem, m["no_stem"].as_u64().unwrap());
 }
 
 #[test]
