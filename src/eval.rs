@@ -659,17 +659,23 @@ pub struct MissCounts {
 }
 
 impl MissCounts {
-    fn add(&mut self, miss: Option<PoseMiss>) {
-        let slot = match miss {
-            None => &mut self.correct,
-            Some(PoseMiss::NoPose) => &mut self.no_pose,
-            Some(PoseMiss::WrongPiece) => &mut self.wrong_piece,
-            Some(PoseMiss::NoStem) => &mut self.no_stem,
-            Some(PoseMiss::Mixed) => &mut self.mixed,
-            Some(PoseMiss::ZOff) => &mut self.z_off,
-            Some(PoseMiss::OriginOff) => &mut self.origin_off,
+    /// The counts of `correct` poses and of the `wrong` ones by class.
+    fn of(correct: usize, wrong: &[WrongPose]) -> Self {
+        let mut m = Self {
+            correct,
+            ..Self::default()
         };
-        *slot += 1;
+        for w in wrong {
+            *match w.miss {
+                PoseMiss::NoPose => &mut m.no_pose,
+                PoseMiss::WrongPiece => &mut m.wrong_piece,
+                PoseMiss::NoStem => &mut m.no_stem,
+                PoseMiss::Mixed => &mut m.mixed,
+                PoseMiss::ZOff => &mut m.z_off,
+                PoseMiss::OriginOff => &mut m.origin_off,
+            } += 1;
+        }
+        m
     }
 
     /// The counts with a label each, in [`PoseMiss`] order after the correct ones.
@@ -756,7 +762,6 @@ pub fn score_replay(
     let mut scored = 0;
     // The breakdown of wrong poses, when the detections carry their clouds.
     let breakdown = frames.iter().any(|(_, d)| d.iter().any(|x| x.3.is_some()));
-    let mut misses = breakdown.then(MissCounts::default);
     let mut wrong_poses = breakdown.then(Vec::new);
     for (seq, dets) in frames {
         let Some(t) = by_seq.get(seq) else { continue };
@@ -790,11 +795,9 @@ pub fn score_replay(
                         z.push(d.z_deg);
                         dev = Some(d);
                     }
-                    if let (Some(m), Some(w)) = (misses.as_mut(), wrong_poses.as_mut()) {
+                    if let Some(w) = wrong_poses.as_mut() {
                         let v = &t.buds[j].vertices;
-                        let miss = classify_miss(cloud.unwrap_or(&[]), v, dev.as_ref());
-                        m.add(miss);
-                        if let Some(miss) = miss {
+                        if let Some(miss) = classify_miss(cloud.unwrap_or(&[]), v, dev.as_ref()) {
                             w.push(WrongPose {
                                 seq: *seq,
                                 bbox: *bbox,
@@ -828,7 +831,7 @@ pub fn score_replay(
         pose_correct_of_truth: ratio(correct, truth_buds),
         origin_mm_median: percentile(&origin, 0.5),
         z_deg_median: percentile(&z, 0.5),
-        misses,
+        misses: wrong_poses.as_deref().map(|w| MissCounts::of(correct, w)),
         wrong_poses,
     }
 }

@@ -556,16 +556,23 @@ fn config_print_default_is_a_valid_config_and_check_names_bad_keys() {
     );
 }
 
-#[test]
-fn eval_replay_json_has_the_documented_keys() {
+/// `teabud eval-replay samples/field --detector truth --json` with `extra` options.
+fn eval_sample_with_true_boxes(extra: &[&str]) -> serde_json::Value {
     let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");
-    let v = json(&teabud(&[
+    let mut args = vec![
         "eval-replay",
         sample.to_str().unwrap(),
         "--detector",
         "truth",
         "--json",
-    ]));
+    ];
+    args.extend_from_slice(extra);
+    json(&teabud(&args))
+}
+
+#[test]
+fn eval_replay_json_has_the_documented_keys() {
+    let v = eval_sample_with_true_boxes(&[]);
     // With the true boxes every labelled bud is found.
     assert_eq!(v["precision"], 1.0);
     assert_eq!(v["recall"], 1.0);
@@ -581,15 +588,7 @@ fn eval_replay_json_has_the_documented_keys() {
 
 #[test]
 fn eval_replay_breakdown_accounts_for_every_matched_bud() {
-    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");
-    let v = json(&teabud(&[
-        "eval-replay",
-        sample.to_str().unwrap(),
-        "--detector",
-        "truth",
-        "--breakdown",
-        "--json",
-    ]));
+    let v = eval_sample_with_true_boxes(&["--breakdown"]);
     let m = &v["score"]["misses"];
     let keys = [
         "correct",

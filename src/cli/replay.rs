@@ -340,11 +340,8 @@ impl EvalReplayCmd {
                     .buds
                     .iter()
                     .zip(&f.camera_poses)
-                    .zip(f.clouds.iter().map(Some).chain(std::iter::repeat(None)))
-                    .map(|((b, p), c)| {
-                        let cloud = c.and_then(Option::as_ref).map(|c| &c.points[..]);
-                        (b.bbox, b.score, *p, cloud)
-                    })
+                    .zip(&f.clouds)
+                    .map(|((b, p), c)| (b.bbox, b.score, *p, c.as_ref().map(|c| &c.points[..])))
                     .collect();
                 (f.record.seq, dets)
             })
