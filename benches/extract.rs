@@ -56,6 +56,7 @@ fn chain_10k_box(bencher: Bencher) {
         data: &scene.depth,
         scale: scene.depth_scale,
         rgb: None,
+        up: None,
     };
     bencher.bench_local(|| {
         black_box(
@@ -75,6 +76,7 @@ fn chain_canopy_frame(bencher: Bencher, input: &str) {
         data: &frame.depth,
         scale: params.depth_unit_m as f32,
         rgb: (input == "colour").then_some(frame.rgb.as_slice()),
+        up: None,
     };
     let extract = ExtractParams::default();
     let mut ex = Extractor::new();
@@ -99,6 +101,7 @@ fn filter_10k_box(bencher: Bencher, which: &str) {
         data: &scene.depth,
         scale: scene.depth_scale,
         rgb: None,
+        up: None,
     };
     let stats = ex
         .extract(view, &scene.camera, scene.detection, &params, &mut out)

@@ -304,6 +304,7 @@ pub fn extraction_trial(
         data: &scene.depth,
         scale: scene.depth_scale,
         rgb: None,
+        up: Some(scene.up),
     };
     let mut cloud = Vec::new();
     let t0 = std::time::Instant::now();
@@ -414,6 +415,7 @@ pub fn scene_check(
                 data: &f.depth,
                 scale: scene.depth_unit_m as f32,
                 rgb: Some(&f.rgb),
+                up: Some(f.up),
             };
             for b in f.buds.iter().filter(|b| b.visible >= min_visible) {
                 let v0 = b.vertices[0];

@@ -70,6 +70,7 @@ fn the_output_never_exceeds_the_cap_and_buffers_are_reused_across_boxes() {
             data: &s.depth,
             scale: s.depth_scale,
             rgb: None,
+            up: None,
         };
         let stats = ex
             .extract(view, &s.camera, s.detection, &params, &mut out)
@@ -111,6 +112,7 @@ fn boxes_in_holes_or_off_the_image_are_no_cloud_results() {
         data: &depth,
         scale: s.depth_scale,
         rgb: None,
+        up: None,
     };
     assert!(matches!(
         ex.extract(view, &s.camera, s.truth_box, &params, &mut out),
@@ -120,6 +122,7 @@ fn boxes_in_holes_or_off_the_image_are_no_cloud_results() {
         data: &s.depth,
         scale: s.depth_scale,
         rgb: None,
+        up: None,
     };
     assert!(matches!(
         ex.extract(

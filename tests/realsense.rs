@@ -207,6 +207,7 @@ fn the_real_d435_frame_gives_clouds_at_the_border_and_no_cloud_in_holes() {
         data: &aligned,
         scale: cam.depth_scale,
         rgb: None,
+        up: None,
     };
     // A box hanging over the top-left corner.
     let stats = ex

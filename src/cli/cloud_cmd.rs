@@ -125,6 +125,7 @@ impl ExtractCmd {
             data: &aligned,
             scale: cam.depth_scale,
             rgb: color.as_deref(),
+            up: None,
         };
         let mut ex = Extractor::new();
         let mut cloud = Vec::new();

@@ -9,6 +9,11 @@
 //!    smallest depth d such that at least `dense_fraction` of the box's valid pixels (and at
 //!    least `dense_min_pixels`) lie within `dense_window_m` behind d: isolated flying pixels
 //!    in front of the bud cannot set it, the bud's own surface does.
+//!
+//!    2b. **Occluder skip**: when the nearest dense depth of the box's central half lies more
+//!    than `occluder_gap_m` behind the whole box's, the box's front surface is an occluder
+//!    across its edge (a leaf in front of the bud), and the range is set from the central
+//!    one instead: the detector centres its box on the bud.
 //! 3. **Radius outlier filter** (Open3D's `remove_radius_outlier`, see [`super::radius`]).
 //! 4. **DBSCAN** (Open3D's `cluster_dbscan`, see [`super::dbscan`]).
 //! 5. **The bud's cluster**: the detector centres its box on the bud, so each cluster
@@ -21,6 +26,12 @@
 //!    Gaussian fitted to the cluster than under one fitted to the background ring, grown
 //!    from the cluster through image neighbours. The stem's base, where it rises out of
 //!    the foliage, lies in that band.
+//!
+//!    5b. **Stem join** (with the frame's up): looking down on a shoot, its bud and leaf hide
+//!    the top of its stem, so what the camera sees of the stem is often a cluster of its own a
+//!    little more than eps below the bud. The nearest cluster that is thin (at most 1.5 mm
+//!    across), long (2.5 times that along), upright (within 35 degrees of up), wholly below
+//!    the chosen cluster's lowest point and within 3 eps of it joins it.
 //! 6. **Voxel filter and cap** of the pose stage ([`super::voxel`]).
 //!
 //! Radii and eps are set for a reference distance of 0.35 m and, with `scale_with_depth`,
@@ -69,6 +80,10 @@ pub struct ExtractParams {
     /// less than 1.5 tolerances in front of the surface, or behind it, are dropped. 0 turns
     /// the step off.
     pub background_tolerance_m: f32,
+    /// Occluder skip (step 2b): when the nearest dense depth of the box's central half lies
+    /// more than this behind the whole box's, the front surface is taken for an occluder
+    /// across the box's edge and the central one is used, metres. 0 turns the step off.
+    pub occluder_gap_m: f32,
     /// Kept in front of the nearest dense depth, metres.
     pub front_m: f32,
     /// Kept behind the nearest dense depth, metres.
@@ -93,6 +108,9 @@ pub struct ExtractParams {
     /// cluster rather than like the background and join the cluster (step 5a: the stem's
     /// base, where it meets the foliage). Needs the colour image; off without one.
     pub colour_rescue: bool,
+    /// Join the bud's stem when DBSCAN split it off (step 5b): a thin upright cluster just
+    /// below the chosen one. Needs the frame's up; off without one.
+    pub stem_join: bool,
 }
 
 impl Default for ExtractParams {
@@ -105,6 +123,7 @@ impl Default for ExtractParams {
             dense_fraction: 0.03,
             dense_min_pixels: 10,
             background_tolerance_m: 0.003,
+            occluder_gap_m: 0.02,
             front_m: 0.01,
             behind_m: 0.05,
             radius_m: 0.004,
@@ -116,6 +135,7 @@ impl Default for ExtractParams {
             max_points: PAPER_CAP,
             min_points: 30,
             colour_rescue: true,
+            stem_join: true,
         }
     }
 }
@@ -153,6 +173,7 @@ impl ExtractParams {
             ("front_m", self.front_m),
             ("behind_m", self.behind_m),
             ("background_tolerance_m", self.background_tolerance_m),
+            ("occluder_gap_m", self.occluder_gap_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return err(field, format!("must be zero or positive, got {v}"));
@@ -202,6 +223,9 @@ pub struct DepthView<'a> {
     /// The colour image the depth is aligned to (RGB8, row-major, the same size), for the
     /// colour step; `None` runs the chain on depth alone.
     pub rgb: Option<&'a [u8]>,
+    /// World-up in the camera frame, when known (the pose stage's `up`), for the stem step;
+    /// `None` skips that step.
+    pub up: Option<[f64; 3]>,
 }
 
 /// Why a box gave no usable cloud (a result for that bud, not an error of the frame).
@@ -273,6 +297,8 @@ pub struct ExtractStats {
     pub background: bool,
     /// The nearest dense depth, metres.
     pub near_depth_m: f32,
+    /// Whether step 2b took the box's front surface for an occluder and skipped it.
+    pub occluder_skipped: bool,
     /// Points after the passthrough filter.
     pub in_range: usize,
     /// Points after the radius outlier filter.
@@ -283,6 +309,8 @@ pub struct ExtractStats {
     pub cluster_points: usize,
     /// Points the colour step gave back to the cluster (counted in `cluster_points`).
     pub rescued: usize,
+    /// Points of the stem the stem step joined to the cluster (counted in `cluster_points`).
+    pub stem_joined: usize,
     /// Radius filter radius and DBSCAN eps used, metres.
     pub radius_m: f32,
     /// DBSCAN eps used, metres.
@@ -330,6 +358,7 @@ pub struct Extractor {
     camera: Option<Intrinsics>,
     rays: Vec<[f32; 2]>,
     depths: Vec<u16>,
+    centre_depths: Vec<u16>,
     points: Vec<Point>,
     pixels: Vec<u32>,
     keep: Vec<bool>,
@@ -337,6 +366,7 @@ pub struct Extractor {
     kept_pixels: Vec<u32>,
     labels: Vec<i32>,
     scores: Vec<ClusterScore>,
+    moments: Vec<Moments>,
     ring: Vec<[f64; 3]>,
     cluster: Vec<Point>,
     cluster_pixels: Vec<u32>,
@@ -347,6 +377,26 @@ pub struct Extractor {
     radius: RadiusFilter,
     dbscan: Dbscan,
     voxel: VoxelFilter,
+}
+
+/// First and second moments of a cluster's points, and its highest point along up.
+#[derive(Debug, Clone, Copy)]
+struct Moments {
+    n: usize,
+    sum: Vector3<f64>,
+    outer: Matrix3<f64>,
+    top: f64,
+}
+
+impl Default for Moments {
+    fn default() -> Self {
+        Self {
+            n: 0,
+            sum: Vector3::zeros(),
+            outer: Matrix3::zeros(),
+            top: f64::NEG_INFINITY,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -465,15 +515,39 @@ impl Extractor {
             });
         }
         self.depths.sort_unstable();
-        let need = ((params.dense_fraction * stats.valid as f32).ceil() as usize)
-            .max(params.dense_min_pixels)
-            .clamp(1, self.depths.len());
         let window = to_raw(params.dense_window_m);
-        let near = self
-            .depths
-            .windows(need)
-            .find(|w| w[need - 1] - w[0] <= window)
-            .map_or(self.depths[0], |w| w[0]);
+        let near = nearest_dense(&self.depths, stats.valid, params, window)
+            .expect("self.depths is not empty");
+        // Step 2b: an occluder across the box's edge (a leaf in front of the bud) can be the
+        // nearest dense surface of the box; the bud, which the detector centres, is the
+        // nearest dense surface of the box's central half.
+        let near = if params.occluder_gap_m > 0.0 {
+            let (du, dv) = ((u1 - u0) / 4, (v1 - v0) / 4);
+            self.centre_depths.clear();
+            for v in v0 + dv..v1 - dv {
+                for u in u0 + du..u1 - du {
+                    let d = depth.data[v * w + u];
+                    if (lo..=hi).contains(&d) && foreground(u, v, d) {
+                        self.centre_depths.push(d);
+                    }
+                }
+            }
+            self.centre_depths.sort_unstable();
+            match nearest_dense(
+                &self.centre_depths,
+                self.centre_depths.len(),
+                params,
+                window,
+            ) {
+                Some(c) if c > near.saturating_add(to_raw(params.occluder_gap_m)) => {
+                    stats.occluder_skipped = true;
+                    c
+                }
+                _ => near,
+            }
+        } else {
+            near
+        };
         stats.near_depth_m = f32::from(near) * depth.scale;
         let keep_lo = to_raw(stats.near_depth_m - params.front_m).max(lo);
         let keep_hi = to_raw(stats.near_depth_m + params.behind_m).min(hi);
@@ -540,6 +614,19 @@ impl Extractor {
             if *l == best {
                 self.cluster.push(*p);
                 self.cluster_pixels.push(*k);
+            }
+        }
+        if params.stem_join
+            && let Some(up) = depth.up
+        {
+            let up = Vector3::from(up);
+            if up.norm() > 0.0 {
+                stats.stem_joined = self.join_stem(
+                    best,
+                    stats.clusters,
+                    &up.normalize(),
+                    f64::from(stats.eps_m),
+                );
             }
         }
         if params.colour_rescue
@@ -713,6 +800,85 @@ impl Extractor {
         self.cluster.len() - before
     }
 
+    /// Step 5b: the bud's stem when DBSCAN cut it off the bud. Looking down on a shoot, the
+    /// bud and leaf hide the top of the stem, so what the camera sees of it is often a
+    /// separate cluster a little more than eps below the bud. A cluster is taken for the
+    /// stem when it is thin (its middle spread at most [`STEM_MAX_SPREAD_M`]) and long (its
+    /// largest spread [`STEM_MIN_ELONGATION`] times that), upright (its axis within
+    /// [`STEM_MAX_TILT_COS`] of up), lies wholly below the chosen cluster's lowest point
+    /// (its highest point less than eps above it) and comes within [`STEM_MAX_GAP_EPS`] eps
+    /// of the cluster. Of several, the nearest joins. Returns the points joined.
+    fn join_stem(&mut self, best: i32, clusters: usize, up: &Vector3<f64>, eps: f64) -> usize {
+        let height = |p: &Point| {
+            up.dot(&Vector3::new(
+                f64::from(p[0]),
+                f64::from(p[1]),
+                f64::from(p[2]),
+            ))
+        };
+        let bottom = self
+            .cluster
+            .iter()
+            .map(height)
+            .fold(f64::INFINITY, f64::min);
+        if clusters < 2 || !bottom.is_finite() {
+            return 0;
+        }
+        self.moments.clear();
+        self.moments.resize(clusters, Moments::default());
+        for (p, &l) in self.kept.iter().zip(&self.labels) {
+            if l == NOISE || l == best {
+                continue;
+            }
+            let m = &mut self.moments[l as usize];
+            let x = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            m.n += 1;
+            m.sum += x;
+            m.outer += x * x.transpose();
+            m.top = m.top.max(height(p));
+        }
+        let mut joined: Option<(i32, f64)> = None;
+        for (c, m) in self.moments.iter().enumerate() {
+            if m.n < 3 || m.top > bottom + eps {
+                continue;
+            }
+            let n = m.n as f64;
+            let mean = m.sum / n;
+            let cov = m.outer / n - mean * mean.transpose();
+            let eig = nalgebra::SymmetricEigen::new(cov);
+            let mut order = [0, 1, 2];
+            order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+            let spread = order.map(|k| eig.eigenvalues[k].max(0.0).sqrt());
+            let axis = eig.eigenvectors.column(order[0]);
+            if spread[1] > STEM_MAX_SPREAD_M
+                || spread[0] < STEM_MIN_ELONGATION * spread[1]
+                || axis.dot(up).abs() < STEM_MAX_TILT_COS
+            {
+                continue;
+            }
+            let gap2 = self
+                .kept
+                .iter()
+                .zip(&self.labels)
+                .filter(|&(_, &l)| l == c as i32)
+                .flat_map(|(p, _)| self.cluster.iter().map(move |q| dist2(p, q)))
+                .fold(f64::INFINITY, f64::min);
+            let gap = gap2.sqrt();
+            if gap <= STEM_MAX_GAP_EPS * eps && joined.is_none_or(|(_, g)| gap < g) {
+                joined = Some((c as i32, gap));
+            }
+        }
+        let Some((stem, _)) = joined else { return 0 };
+        let before = self.cluster.len();
+        for ((p, k), &l) in self.kept.iter().zip(&self.kept_pixels).zip(&self.labels) {
+            if l == stem {
+                self.cluster.push(*p);
+                self.cluster_pixels.push(*k);
+            }
+        }
+        self.cluster.len() - before
+    }
+
     /// The rule of step 5: size times centrality; ties to the nearer cluster.
     fn choose_cluster(&mut self, clusters: usize, bbox: [f32; 4], width: usize) -> Option<i32> {
         if clusters == 0 {
@@ -754,6 +920,36 @@ impl Extractor {
             })
             .map(|c| c as i32)
     }
+}
+
+/// The nearest dense depth of sorted raw depths (see the module's step 2): `valid` is the
+/// count `dense_fraction` is a share of, `window` the dense window in raw units. `None` for
+/// no depths.
+fn nearest_dense(sorted: &[u16], valid: usize, params: &ExtractParams, window: u16) -> Option<u16> {
+    let first = *sorted.first()?;
+    let need = ((params.dense_fraction * valid as f32).ceil() as usize)
+        .max(params.dense_min_pixels)
+        .clamp(1, sorted.len());
+    Some(
+        sorted
+            .windows(need)
+            .find(|w| w[need - 1] - w[0] <= window)
+            .map_or(first, |w| w[0]),
+    )
+}
+
+/// Largest middle spread (standard deviation across the axis) of a cluster taken for the
+/// stem in step 5b, metres: a stem is 2-3 mm thick.
+const STEM_MAX_SPREAD_M: f64 = 0.0015;
+/// Least ratio of a stem cluster's spread along its axis to its middle spread.
+const STEM_MIN_ELONGATION: f64 = 2.5;
+/// Least |cos| between a stem cluster's axis and up (35 degrees).
+const STEM_MAX_TILT_COS: f64 = 0.82;
+/// Farthest a stem cluster may lie from the chosen cluster, in eps.
+const STEM_MAX_GAP_EPS: f64 = 3.0;
+
+fn dist2(a: &Point, b: &Point) -> f64 {
+    (0..3).map(|i| f64::from(a[i] - b[i]).powi(2)).sum()
 }
 
 /// How far in the image (pixels) the colour step grows the cluster from one pixel: far
@@ -1050,6 +1246,7 @@ mod tests {
             data: &zeros,
             scale: 0.001,
             rgb: None,
+            up: None,
         };
         assert_eq!(
             ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
@@ -1061,6 +1258,7 @@ mod tests {
             data: &far,
             scale: 0.001,
             rgb: None,
+            up: None,
         };
         assert!(matches!(
             ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
@@ -1071,6 +1269,7 @@ mod tests {
             data: &short,
             scale: 0.001,
             rgb: None,
+            up: None,
         };
         assert!(matches!(
             ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
@@ -1111,6 +1310,7 @@ mod tests {
             data: &depth,
             scale: 0.001,
             rgb,
+            up: None,
         };
         let stem_kept = |ex: &Extractor| {
             ex.cluster_pixels()
@@ -1189,6 +1389,7 @@ mod tests {
             data: &depth,
             scale: 0.001,
             rgb: None,
+            up: None,
         };
         let params = wall_params();
         let mut ex = Extractor::new();
@@ -1243,6 +1444,7 @@ mod tests {
             data: &depth,
             scale: 0.001,
             rgb: None,
+            up: None,
         };
         let stats = ex
             .extract(view, &cam, [18.0, 10.0, 46.0, 38.0], &params, &mut out)
@@ -1256,5 +1458,119 @@ mod tests {
         assert_eq!(stats.cluster_points, 399);
         assert!(out.iter().all(|p| (p[2] - 0.3).abs() < 1e-6));
         assert!(!ex.cluster_pixels().contains(&(20 * 64 + 30)));
+    }
+
+    /// 96 x 72 pixels (0.5 mm apart at 0.30 m) of a wall at 0.45 m, a 24 x 24 pixel plate at
+    /// 0.30 m (the bud) and, 14 pixels (7 mm) below it in the image, a stem 3 pixels wide and
+    /// 20 long at the same depth: a cluster of its own, eps being 5 mm there.
+    fn split_stem_scene() -> (Intrinsics, Vec<u16>, impl Fn(u32) -> bool) {
+        let cam = Intrinsics::pinhole(96, 72, 600.0, 600.0, 47.5, 35.5);
+        let stem = |k: u32| {
+            let (u, v) = (k as usize % 96, k as usize / 96);
+            (47..50).contains(&u) && (38..58).contains(&v)
+        };
+        let depth = (0..96 * 72u32)
+            .map(|k| {
+                let (u, v) = (k as usize % 96, k as usize / 96);
+                if (36..60).contains(&u) && (0..24).contains(&v) || stem(k) {
+                    300
+                } else {
+                    450
+                }
+            })
+            .collect();
+        (cam, depth, stem)
+    }
+
+    #[test]
+    fn a_stem_split_off_below_the_bud_joins_it_only_when_upright_and_below() {
+        let (cam, depth, on_stem) = split_stem_scene();
+        let params = ExtractParams {
+            box_margin: 0.0,
+            min_points: 10,
+            ..ExtractParams::default()
+        };
+        let bbox = [30.0, 0.0, 66.0, 62.0];
+        let mut ex = Extractor::new();
+        let mut out = Vec::new();
+        let mut run = |up: Option<[f64; 3]>, params: &ExtractParams| {
+            let view = DepthView {
+                data: &depth,
+                scale: 0.001,
+                rgb: None,
+                up,
+            };
+            let stats = ex.extract(view, &cam, bbox, params, &mut out).unwrap();
+            let stem = ex.cluster_pixels().iter().filter(|&&k| on_stem(k)).count();
+            (stats, stem)
+        };
+        // Image up is -y in the camera frame.
+        let (stats, stem) = run(Some([0.0, -1.0, 0.0]), &params);
+        assert_eq!(stats.clusters, 2, "the stem is a cluster of its own");
+        assert_eq!((stats.stem_joined, stem), (60, 60), "the whole stem joins");
+        assert_eq!(stats.cluster_points, 24 * 24 + 60);
+        // Without an up, with up sideways (the stem lies flat) or with up reversed (the
+        // "stem" stands above the bud), nothing joins.
+        for up in [None, Some([1.0, 0.0, 0.0]), Some([0.0, 1.0, 0.0])] {
+            let (stats, stem) = run(up, &params);
+            assert_eq!((stats.stem_joined, stem), (0, 0), "up {up:?}");
+            assert_eq!(stats.cluster_points, 24 * 24);
+        }
+        let off = ExtractParams {
+            stem_join: false,
+            ..params
+        };
+        assert_eq!(
+            run(Some([0.0, -1.0, 0.0]), &off).1,
+            0,
+            "the step can be turned off"
+        );
+    }
+
+    #[test]
+    fn an_occluder_across_the_box_edge_is_skipped_for_the_bud_at_its_centre() {
+        // A wall at 0.45 m, the bud (a 20 x 20 pixel plate at 0.30 m) at the box's centre and a
+        // leaf at 0.24 m across the box's left edge, 6 cm in front of the bud: by the nearest
+        // dense depth alone the range would hold the leaf and drop the bud.
+        let cam = Intrinsics::pinhole(64, 48, 600.0, 600.0, 31.5, 23.5);
+        let on_plate = |u: usize, v: usize| (22..42).contains(&u) && (14..34).contains(&v);
+        let on_leaf = |u: usize, v: usize| (10..20).contains(&u) && (8..40).contains(&v);
+        let depth: Vec<u16> = (0..64 * 48)
+            .map(|k| match (k % 64, k / 64) {
+                (u, v) if on_leaf(u, v) => 240,
+                (u, v) if on_plate(u, v) => 300,
+                _ => 450,
+            })
+            .collect();
+        let view = DepthView {
+            data: &depth,
+            scale: 0.001,
+            rgb: None,
+            up: None,
+        };
+        let params = ExtractParams {
+            min_points: 10,
+            box_margin: 0.0,
+            ..ExtractParams::default()
+        };
+        let bbox = [12.0, 10.0, 52.0, 38.0];
+        let mut ex = Extractor::new();
+        let mut out = Vec::new();
+        let stats = ex.extract(view, &cam, bbox, &params, &mut out).unwrap();
+        assert!(stats.occluder_skipped);
+        assert!((stats.near_depth_m - 0.30).abs() < 1e-6);
+        assert_eq!(stats.cluster_points, 400, "the plate, none of the leaf");
+        assert!(out.iter().all(|p| (p[2] - 0.3).abs() < 1e-6));
+        let off = ExtractParams {
+            occluder_gap_m: 0.0,
+            ..params
+        };
+        let stats = ex.extract(view, &cam, bbox, &off, &mut out).unwrap();
+        assert!(!stats.occluder_skipped);
+        assert!(
+            (stats.near_depth_m - 0.24).abs() < 1e-6,
+            "the leaf sets the range"
+        );
+        assert!(out.iter().all(|p| (p[2] - 0.24).abs() < 1e-6));
     }
 }

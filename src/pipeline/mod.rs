@@ -396,6 +396,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
             data: &ctx.depth,
             scale: ctx.depth_scale,
             rgb: ctx.color.as_deref().map(|c| c.rgb.as_slice()),
+            up: Some(ctx.up),
         };
         let extracted = extractor.extract(view, &ctx.camera, det.bbox, &config.extract, &mut cloud);
         let t1 = Instant::now();
