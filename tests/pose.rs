@@ -373,3 +373,52 @@ fn a_spare_arm_gives_a_short_stem_beside_a_wide_leaf_its_arm() {
         l.total
     );
 }
+
+/// A cut cloud from a rendered frame that holds a piece of something else
+/// (`tests/fixtures/pose/two_trims.json`, see its `what`): the first trim leaves part of the
+/// piece, the second cuts it off and the pose comes out right.
+#[test]
+fn a_second_trim_round_cuts_what_the_first_left() {
+    #[derive(serde::Deserialize)]
+    struct Fixture {
+        up: [f64; 3],
+        vertices: [Point; 4],
+        points: Vec<Point>,
+    }
+    let f: Fixture =
+        serde_json::from_str(include_str!("fixtures/pose/two_trims.json")).expect("fixture");
+    let truth = teabud::pose::Pose::from_vertices(&f.vertices).expect("a proper shoot");
+    let params = PoseParams {
+        up: f.up,
+        budget: Duration::from_secs(60),
+        ..PoseParams::default()
+    };
+    let right = |e: &teabud::pose::Estimate| Deviation::between(&e.pose, &truth).correct();
+    let mut e = PoseEstimator::new();
+    let est = e.estimate(&f.points, &params).unwrap();
+    assert_eq!(
+        e.used_cloud().len(),
+        est.points_used,
+        "the reported fit's cloud is kept"
+    );
+    // One round by hand: the first fit, its far points dropped, the refit.
+    let untrimmed = PoseParams {
+        trim: 0.0,
+        ..params
+    };
+    let first = e.estimate(&f.points, &untrimmed).unwrap();
+    let mut kept = Vec::new();
+    teabud::pose::trim_far(&f.points, &first.vertices, params.trim, &mut kept);
+    let once = e.estimate(&kept, &untrimmed).unwrap();
+    assert!(
+        !right(&first) && !right(&once),
+        "one round leaves the pose wrong"
+    );
+    assert!(
+        est.trimmed > f.points.len() - kept.len(),
+        "the second round drops more: {} after {}",
+        est.trimmed,
+        f.points.len() - kept.len()
+    );
+    assert!(right(&est), "{:?}", Deviation::between(&est.pose, &truth));
+}

@@ -75,7 +75,7 @@ pub struct PoseParams {
     /// and no stem choice can then find it. See [`keep_arms`]. 0: the hypothesis is not tried.
     pub spare_arms: usize,
     /// Points farther than this from every edge of the fitted graph are dropped and the pose
-    /// fitted again, once, metres (0: off). In a canopy the cut cloud often holds a whole
+    /// fitted again, up to [`MAX_TRIM_ROUNDS`] times, metres (0: off). In a canopy the cut cloud often holds a whole
     /// piece of another shoot or an older leaf that touches the bud; the first fit seldom
     /// puts an arm on it, and the second fit no longer feels its pull. See [`trim_far`].
     pub trim: f64,
@@ -247,7 +247,9 @@ pub struct PoseEstimator {
     denoiser: crate::cloud::denoise::RayMedian,
     denoised: Vec<Point>,
     trimmed: Vec<Point>,
-    /// The first fit's cloud while a trim's second fit runs (restored if the first stands).
+    /// The points the next trim round trims (the last round's kept points).
+    trim_source: Vec<Point>,
+    /// The standing fit's cloud while a trim's refit runs (restored if the refit fails).
     first_cloud: Vec<Point>,
 }
 
@@ -323,7 +325,11 @@ impl PoseParams {
     }
 }
 
-/// The second fit runs only when at least this many points, and this share of them, are
+/// Most trim rounds (refits) of one estimate. Measured with `teabud eval-scene` (511 buds cut
+/// with the true boxes): 1 round 81.4 %, 2 rounds 82.4 % correct poses.
+pub const MAX_TRIM_ROUNDS: usize = 2;
+
+/// A refit runs only when at least this many points, and this share of them, are
 /// dropped (a foreign piece is 15-70 % of a cut cloud; a clean cloud's far points are a few
 /// leaf-edge points, and refitting without them only costs time)...
 const MIN_TRIMMED: usize = 10;
@@ -498,54 +504,67 @@ impl PoseEstimator {
     }
 
     /// Estimates the pose of the bud in `points`: one fit, then, when [`PoseParams::trim`] is
-    /// on and enough points lie far from the fitted graph, a second fit without them in what
-    /// is left of the budget. The second fit is reported when it completes (not cut by the
-    /// budget); otherwise the first stands.
+    /// on and enough points lie far from the fitted graph, a fit again without them in what is
+    /// left of the budget, up to [`MAX_TRIM_ROUNDS`] times: a foreign piece that pulled the
+    /// first fit half-way towards it is often only cut clean by the second trim. A refit is
+    /// reported when it completes (not cut by the budget); otherwise the fit before it stands.
     pub fn estimate(
         &mut self,
         points: &[Point],
         params: &PoseParams,
     ) -> Result<Estimate, EstimateError> {
-        let first = self.estimate_once(points, params)?;
-        let left = params.budget.saturating_sub(first.elapsed);
-        if params.trim <= 0.0
-            || params.method != Method::Opvsm
-            || first.truncated
-            || left < MIN_TRIM_BUDGET
-        {
-            return Ok(first);
+        let mut best = self.estimate_once(points, params)?;
+        if params.trim <= 0.0 || params.method != Method::Opvsm {
+            return Ok(best);
         }
-        let mut kept = std::mem::take(&mut self.trimmed);
-        trim_far(points, &first.vertices, params.trim, &mut kept);
-        // The second fit overwrites the cloud buffer; the first's is kept in case it stands.
-        std::mem::swap(&mut self.cloud, &mut self.first_cloud);
-        let dropped = points.len() - kept.len();
-        let enough = MIN_TRIMMED.max((MIN_TRIMMED_SHARE * points.len() as f64) as usize);
-        let second =
-            (dropped >= enough && kept.len() >= MIN_TRIM_KEPT.max(params.n + 1)).then(|| {
-                let again = PoseParams {
-                    budget: left,
-                    trim: 0.0,
-                    ..*params
-                };
-                self.estimate_once(&kept, &again)
-            });
-        self.trimmed = kept;
-        match second {
-            Some(Ok(mut second)) if !second.truncated => {
-                second.points_in = first.points_in;
-                second.iterations += first.iterations;
-                second.searches += first.searches;
-                second.trimmed = dropped;
-                second.elapsed += first.elapsed;
-                Ok(second)
+        let points_in = best.points_in;
+        // The cloud each round trims: `points`, then the previous round's kept points.
+        let mut trimmed_before = false;
+        for _ in 0..MAX_TRIM_ROUNDS {
+            let left = params.budget.saturating_sub(best.elapsed);
+            if best.truncated || left < MIN_TRIM_BUDGET {
+                break;
             }
-            // No second fit, or one that failed or was cut short: the first stands.
-            _ => {
-                std::mem::swap(&mut self.cloud, &mut self.first_cloud);
-                Ok(first)
+            let source: &[Point] = if trimmed_before {
+                &self.trim_source
+            } else {
+                points
+            };
+            trim_far(source, &best.vertices, params.trim, &mut self.trimmed);
+            let dropped = source.len() - self.trimmed.len();
+            let enough = MIN_TRIMMED.max((MIN_TRIMMED_SHARE * source.len() as f64) as usize);
+            if dropped < enough || self.trimmed.len() < MIN_TRIM_KEPT.max(params.n + 1) {
+                break;
+            }
+            // The refit overwrites the cloud buffer; the standing fit's is kept in case it
+            // stays.
+            std::mem::swap(&mut self.cloud, &mut self.first_cloud);
+            let again = PoseParams {
+                budget: left,
+                ..*params
+            };
+            let kept = std::mem::take(&mut self.trimmed);
+            let refit = self.estimate_once(&kept, &again);
+            self.trimmed = kept;
+            match refit {
+                Ok(mut next) if !next.truncated => {
+                    next.points_in = points_in;
+                    next.iterations += best.iterations;
+                    next.searches += best.searches;
+                    next.trimmed = best.trimmed + dropped;
+                    next.elapsed += best.elapsed;
+                    best = next;
+                    std::mem::swap(&mut self.trim_source, &mut self.trimmed);
+                    trimmed_before = true;
+                }
+                // A refit that failed or was cut short: the fit before it stands.
+                _ => {
+                    std::mem::swap(&mut self.cloud, &mut self.first_cloud);
+                    break;
+                }
             }
         }
+        Ok(best)
     }
 
     /// One fit of the bud in `points` (no trimming).
