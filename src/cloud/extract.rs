@@ -30,8 +30,9 @@
 //!    5b. **Stem join** (with the frame's up): looking down on a shoot, its bud and leaf hide
 //!    the top of its stem, so what the camera sees of the stem is often a cluster of its own a
 //!    little more than eps below the bud. The nearest cluster that is thin (at most 1.5 mm
-//!    across), long (2.5 times that along), upright (within 35 degrees of up), wholly below
-//!    the chosen cluster's lowest point and within 3 eps of it joins it.
+//!    across), long (2.5 times that along), upright (within 35 degrees of up), reaching at
+//!    least eps below the chosen cluster's lowest point and within 3 eps of it joins it. (The
+//!    stem's cluster may hold the bud's base too, when DBSCAN kept the leaf apart.)
 //! 6. **Voxel filter and cap** of the pose stage ([`super::voxel`]).
 //!
 //! Radii and eps are set for a reference distance of 0.35 m and, with `scale_with_depth`,
@@ -108,8 +109,8 @@ pub struct ExtractParams {
     /// cluster rather than like the background and join the cluster (step 5a: the stem's
     /// base, where it meets the foliage). Needs the colour image; off without one.
     pub colour_rescue: bool,
-    /// Join the bud's stem when DBSCAN split it off (step 5b): a thin upright cluster just
-    /// below the chosen one. Needs the frame's up; off without one.
+    /// Join the bud's stem when DBSCAN split it off (step 5b): a thin upright cluster near
+    /// the chosen one, reaching below it. Needs the frame's up; off without one.
     pub stem_join: bool,
 }
 
@@ -379,13 +380,13 @@ pub struct Extractor {
     voxel: VoxelFilter,
 }
 
-/// First and second moments of a cluster's points, and its highest point along up.
+/// First and second moments of a cluster's points, and its lowest point along up.
 #[derive(Debug, Clone, Copy)]
 struct Moments {
     n: usize,
     sum: Vector3<f64>,
     outer: Matrix3<f64>,
-    top: f64,
+    low: f64,
 }
 
 impl Default for Moments {
@@ -394,7 +395,7 @@ impl Default for Moments {
             n: 0,
             sum: Vector3::zeros(),
             outer: Matrix3::zeros(),
-            top: f64::NEG_INFINITY,
+            low: f64::INFINITY,
         }
     }
 }
@@ -805,9 +806,9 @@ impl Extractor {
     /// separate cluster a little more than eps below the bud. A cluster is taken for the
     /// stem when it is thin (its middle spread at most [`STEM_MAX_SPREAD_M`]) and long (its
     /// largest spread [`STEM_MIN_ELONGATION`] times that), upright (its axis within
-    /// [`STEM_MAX_TILT_COS`] of up), lies wholly below the chosen cluster's lowest point
-    /// (its highest point less than eps above it) and comes within [`STEM_MAX_GAP_EPS`] eps
-    /// of the cluster. Of several, the nearest joins. Returns the points joined.
+    /// [`STEM_MAX_TILT_COS`] of up), reaches at least eps below the chosen cluster's lowest
+    /// point and comes within [`STEM_MAX_GAP_EPS`] eps of the cluster. Of several, the
+    /// nearest joins. Returns the points joined.
     fn join_stem(&mut self, best: i32, clusters: usize, up: &Vector3<f64>, eps: f64) -> usize {
         let height = |p: &Point| {
             up.dot(&Vector3::new(
@@ -835,11 +836,11 @@ impl Extractor {
             m.n += 1;
             m.sum += x;
             m.outer += x * x.transpose();
-            m.top = m.top.max(height(p));
+            m.low = m.low.min(height(p));
         }
         let mut joined: Option<(i32, f64)> = None;
         for (c, m) in self.moments.iter().enumerate() {
-            if m.n < 3 || m.top > bottom + eps {
+            if m.n < 3 || m.low > bottom - eps {
                 continue;
             }
             let n = m.n as f64;
