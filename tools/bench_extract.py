@@ -68,6 +68,8 @@ def main():
         # teabud's defaults.
         (tmp / "bench.toml").write_text(
             "[extract]\nbox_margin = 0.0\nbackground_tolerance_m = 0.0\n"
+            # Steps the Open3D side does not have: the occluder skip and the stem join.
+            "occluder_gap_m = 0.0\nstem_join = false\n"
             f"front_m = {P['front']}\nbehind_m = {P['behind']}\n")
         rust = json.loads(subprocess.run(
             [exe, "cloud", "extract", tmp / frame["depth"], "--camera", tmp / "camera.json", "--box",

@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use teabud::cloud::align::Aligner;
 use teabud::cloud::dbscan::{Dbscan, NOISE};
-use teabud::cloud::extract::{DepthView, ExtractParams, Extractor, NoCloud, StepTimes};
+use teabud::cloud::extract::{DepthView, Extractor, NoCloud, StepTimes};
 use teabud::cloud::ply::{self, WriteFormat};
 use teabud::cloud::radius::RadiusFilter;
 use teabud::cloud::{Point, VoxelFilter};
@@ -44,7 +44,8 @@ pub struct ExtractCmd {
     /// The detection box "x1,y1,x2,y2", colour pixels.
     #[arg(long = "box", value_parser = parse_box)]
     bbox: [f32; 4],
-    /// Config file (its `[extract]` section); default: built-in parameters.
+    /// Config file (its `[extract]` section, and `[pose] up` for the stem step); default:
+    /// built-in parameters.
     #[arg(long)]
     config: Option<PathBuf>,
     /// The colour frame (PNG, the colour stream's size), for the chain's colour step; without
@@ -73,10 +74,12 @@ fn parse_box(s: &str) -> Result<[f32; 4], String> {
 
 impl ExtractCmd {
     fn run(self) -> anyhow::Result<ExitCode> {
-        let params = match &self.config {
-            Some(path) => teabud::config::Config::load(path)?.extract,
-            None => ExtractParams::default(),
+        // The stem step's up is the service's: the config's `[pose] up` (or its base's).
+        let config = match &self.config {
+            Some(path) => teabud::config::Config::load(path)?,
+            None => teabud::config::Config::default(),
         };
+        let (params, up) = (config.extract, config.up());
         let cam = CameraFile::load(&self.camera)?;
         let depth = read_depth_png(&self.depth)?;
         if (depth.width, depth.height) != (cam.depth.width, cam.depth.height) {
@@ -125,7 +128,7 @@ impl ExtractCmd {
             data: &aligned,
             scale: cam.depth_scale,
             rgb: color.as_deref(),
-            up: None,
+            up: Some(up),
         };
         let mut ex = Extractor::new();
         let mut cloud = Vec::new();
@@ -179,7 +182,7 @@ impl ExtractCmd {
                     println!("{}", serde_json::to_string_pretty(&j)?);
                 } else {
                     println!(
-                        "box {:?}: {} pixels, {} with depth, nearest dense depth {:.3} m; {} in range, {} after the radius filter, {} clusters, bud cluster {} points ({} given back by colour), {} after the voxel filter",
+                        "box {:?}: {} pixels, {} with depth, nearest dense depth {:.3} m; {} in range, {} after the radius filter, {} clusters, bud cluster {} points ({} given back by colour, {} of a split-off stem{}), {} after the voxel filter",
                         stats.pixels_box,
                         stats.pixels,
                         stats.valid,
@@ -189,6 +192,12 @@ impl ExtractCmd {
                         stats.clusters,
                         stats.cluster_points,
                         stats.rescued,
+                        stats.stem_joined,
+                        if stats.occluder_skipped {
+                            "; an occluder in front skipped"
+                        } else {
+                            ""
+                        },
                         cloud.len()
                     );
                     println!(
