@@ -75,9 +75,10 @@ pub struct PoseParams {
     /// and no stem choice can then find it. See [`keep_arms`]. 0: the hypothesis is not tried.
     pub spare_arms: usize,
     /// Points farther than this from every edge of the fitted graph are dropped and the pose
-    /// fitted again, up to [`MAX_TRIM_ROUNDS`] times, metres (0: off). In a canopy the cut cloud often holds a whole
-    /// piece of another shoot or an older leaf that touches the bud; the first fit seldom
-    /// puts an arm on it, and the second fit no longer feels its pull. See [`trim_far`].
+    /// fitted again, up to [`MAX_TRIM_ROUNDS`] times, metres (0: off). In a canopy the cut
+    /// cloud often holds a whole piece of another shoot or an older leaf that touches the
+    /// bud; the first fit seldom puts an arm on it, and the refit no longer feels its pull.
+    /// See [`trim_far`].
     pub trim: f64,
     /// Neighbours tried per query vertex.
     pub k: usize,
