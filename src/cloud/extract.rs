@@ -51,11 +51,11 @@
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::Point;
 use super::camera::Intrinsics;
 use super::dbscan::{Dbscan, NOISE};
 use super::radius::RadiusFilter;
 use super::voxel::{PAPER_CAP, PAPER_CELL, VoxelFilter, VoxelOutcome};
+use super::{Point, dist2};
 
 /// Distance at which the radius filter's and DBSCAN's radii are given, metres.
 pub const REFERENCE_DEPTH_M: f32 = 0.35;
@@ -490,12 +490,20 @@ impl Extractor {
             Some(b) => f64::from(d) * f64::from(depth.scale) < b.band(u, v).0,
             None => true,
         };
+        // The box's central half, for the occluder skip (step 2b), in the same pass.
+        let (du, dv) = ((u1 - u0) / 4, (v1 - v0) / 4);
+        let central =
+            |u: usize, v: usize| (u0 + du..u1 - du).contains(&u) && (v0 + dv..v1 - dv).contains(&v);
         self.depths.clear();
+        self.centre_depths.clear();
         for v in v0..v1 {
             for u in u0..u1 {
                 let d = depth.data[v * w + u];
                 if d > 0 && foreground(u, v, d) {
                     self.depths.push(d);
+                    if central(u, v) && (lo..=hi).contains(&d) {
+                        self.centre_depths.push(d);
+                    }
                 }
             }
         }
@@ -523,16 +531,6 @@ impl Extractor {
         // nearest dense surface of the box; the bud, which the detector centres, is the
         // nearest dense surface of the box's central half.
         let near = if params.occluder_gap_m > 0.0 {
-            let (du, dv) = ((u1 - u0) / 4, (v1 - v0) / 4);
-            self.centre_depths.clear();
-            for v in v0 + dv..v1 - dv {
-                for u in u0 + du..u1 - du {
-                    let d = depth.data[v * w + u];
-                    if (lo..=hi).contains(&d) && foreground(u, v, d) {
-                        self.centre_depths.push(d);
-                    }
-                }
-            }
             self.centre_depths.sort_unstable();
             match nearest_dense(
                 &self.centre_depths,
@@ -810,13 +808,7 @@ impl Extractor {
     /// point and comes within [`STEM_MAX_GAP_EPS`] eps of the cluster. Of several, the
     /// nearest joins. Returns the points joined.
     fn join_stem(&mut self, best: i32, clusters: usize, up: &Vector3<f64>, eps: f64) -> usize {
-        let height = |p: &Point| {
-            up.dot(&Vector3::new(
-                f64::from(p[0]),
-                f64::from(p[1]),
-                f64::from(p[2]),
-            ))
-        };
+        let height = |p: &Point| up.dot(&Vector3::from(*p).cast());
         let bottom = self
             .cluster
             .iter()
@@ -832,11 +824,11 @@ impl Extractor {
                 continue;
             }
             let m = &mut self.moments[l as usize];
-            let x = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            let x = Vector3::from(*p).cast::<f64>();
             m.n += 1;
             m.sum += x;
             m.outer += x * x.transpose();
-            m.low = m.low.min(height(p));
+            m.low = m.low.min(up.dot(&x));
         }
         let mut joined: Option<(i32, f64)> = None;
         for (c, m) in self.moments.iter().enumerate() {
@@ -862,7 +854,7 @@ impl Extractor {
                 .iter()
                 .zip(&self.labels)
                 .filter(|&(_, &l)| l == c as i32)
-                .flat_map(|(p, _)| self.cluster.iter().map(move |q| dist2(p, q)))
+                .flat_map(|(p, _)| self.cluster.iter().map(move |q| f64::from(dist2(p, q))))
                 .fold(f64::INFINITY, f64::min);
             let gap = gap2.sqrt();
             if gap <= STEM_MAX_GAP_EPS * eps && joined.is_none_or(|(_, g)| gap < g) {
@@ -948,10 +940,6 @@ const STEM_MIN_ELONGATION: f64 = 2.5;
 const STEM_MAX_TILT_COS: f64 = 0.82;
 /// Farthest a stem cluster may lie from the chosen cluster, in eps.
 const STEM_MAX_GAP_EPS: f64 = 3.0;
-
-fn dist2(a: &Point, b: &Point) -> f64 {
-    (0..3).map(|i| f64::from(a[i] - b[i]).powi(2)).sum()
-}
 
 /// How far in the image (pixels) the colour step grows the cluster from one pixel: far
 /// enough to bridge a stem's dropouts.
@@ -1486,11 +1474,7 @@ mod tests {
     #[test]
     fn a_stem_split_off_below_the_bud_joins_it_only_when_upright_and_below() {
         let (cam, depth, on_stem) = split_stem_scene();
-        let params = ExtractParams {
-            box_margin: 0.0,
-            min_points: 10,
-            ..ExtractParams::default()
-        };
+        let params = wall_params();
         let bbox = [30.0, 0.0, 66.0, 62.0];
         let mut ex = Extractor::new();
         let mut out = Vec::new();
@@ -1549,11 +1533,7 @@ mod tests {
             rgb: None,
             up: None,
         };
-        let params = ExtractParams {
-            min_points: 10,
-            box_margin: 0.0,
-            ..ExtractParams::default()
-        };
+        let params = wall_params();
         let bbox = [12.0, 10.0, 52.0, 38.0];
         let mut ex = Extractor::new();
         let mut out = Vec::new();

@@ -519,14 +519,14 @@ impl PoseEstimator {
             return Ok(best);
         }
         let points_in = best.points_in;
-        // The cloud each round trims: `points`, then the previous round's kept points.
-        let mut trimmed_before = false;
         for _ in 0..MAX_TRIM_ROUNDS {
             let left = params.budget.saturating_sub(best.elapsed);
             if best.truncated || left < MIN_TRIM_BUDGET {
                 break;
             }
-            let source: &[Point] = if trimmed_before {
+            // The cloud each round trims: `points`, then (once a refit stands, which dropped
+            // points) the last round's kept points.
+            let source: &[Point] = if best.trimmed > 0 {
                 &self.trim_source
             } else {
                 points
@@ -556,7 +556,6 @@ impl PoseEstimator {
                     next.elapsed += best.elapsed;
                     best = next;
                     std::mem::swap(&mut self.trim_source, &mut self.trimmed);
-                    trimmed_before = true;
                 }
                 // A refit that failed or was cut short: the fit before it stands.
                 _ => {
