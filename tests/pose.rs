@@ -422,3 +422,59 @@ fn a_second_trim_round_cuts_what_the_first_left() {
     );
     assert!(right(&est), "{:?}", Deviation::between(&est.pose, &truth));
 }
+
+/// A rendered cut whose thin stem is not in the depth (`tests/fixtures/pose/hidden_stem.json`,
+/// see its `what`): the search alone takes another arm for the stem, and the hidden-stem
+/// step builds the pose from the bud and the leaf instead.
+#[test]
+fn a_cloud_without_its_stem_gets_z_from_the_bud_and_the_leaf() {
+    #[derive(serde::Deserialize)]
+    struct Fixture {
+        up: [f64; 3],
+        vertices: [Point; 4],
+        points: Vec<Point>,
+    }
+    let f: Fixture =
+        serde_json::from_str(include_str!("fixtures/pose/hidden_stem.json")).expect("fixture");
+    let truth = teabud::pose::Pose::from_vertices(&f.vertices).expect("a proper shoot");
+    let params = PoseParams {
+        up: f.up,
+        budget: Duration::from_secs(60),
+        ..PoseParams::default()
+    };
+    let mut e = PoseEstimator::new();
+    let est = e.estimate(&f.points, &params).unwrap();
+    let dev = Deviation::between(&est.pose, &truth);
+    assert!(est.stem_hidden && dev.correct(), "{dev:?}");
+    // v1 is a stub down Z, so the vertices give the reported frame.
+    let from_vertices = teabud::pose::Pose::from_vertices(&est.vertices).unwrap();
+    assert!(from_vertices.z().angle(&est.pose.z()) < 1e-4);
+    // A single start is a study of the search: no hidden-stem step, and Z is far off.
+    let single = PoseParams {
+        init: Init::Geodesic,
+        ..params
+    };
+    let searched = e.estimate(&f.points, &single).unwrap();
+    assert!(!searched.stem_hidden);
+    assert!(Deviation::between(&searched.pose, &truth).z_deg > 30.0);
+    // Without an up there is no bottom to find.
+    let no_up = PoseParams {
+        up: [0.0; 3],
+        ..params
+    };
+    assert!(!e.estimate(&f.points, &no_up).unwrap().stem_hidden);
+    // With the true stem put back (1 mm thick, 0.5 mm apart) the cloud shows it.
+    let [v0, v1, ..] = f.vertices;
+    let mut with_stem = f.points.clone();
+    for i in 0..=40 {
+        let t = i as f32 / 40.0;
+        for dx in [-0.0005f32, 0.0, 0.0005] {
+            with_stem.push([
+                v0[0] + (v1[0] - v0[0]) * t + dx,
+                v0[1] + (v1[1] - v0[1]) * t,
+                v0[2] + (v1[2] - v0[2]) * t,
+            ]);
+        }
+    }
+    assert!(!e.estimate(&with_stem, &params).unwrap().stem_hidden);
+}

@@ -75,6 +75,7 @@ pub fn estimate_json(e: &Estimate, method: Method) -> serde_json::Value {
         "truncated": e.truncated,
         "trimmed": e.trimmed,
         "stem_support": e.stem_support,
+        "stem_hidden": e.stem_hidden,
         "elapsed_ms": e.elapsed.as_secs_f64() * 1e3,
     })
 }

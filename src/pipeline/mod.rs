@@ -414,6 +414,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
             truncated: false,
             trimmed: 0,
             stem_support: None,
+            stem_hidden: false,
             no_pose: None,
             times_ms: BudTimes {
                 extract: (t1 - t0).as_secs_f64() * 1e3,
@@ -441,6 +442,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
                         record.truncated = e.truncated;
                         record.trimmed = e.trimmed;
                         record.stem_support = e.stem_support;
+                        record.stem_hidden = e.stem_hidden;
                         record.pose = Some(pose_record(&e.pose, &e.picking_point));
                         pose = Some(e.pose);
                         if keep_clouds {

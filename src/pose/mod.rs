@@ -232,6 +232,10 @@ pub struct Estimate {
     /// lie on a thin line (a stem was seen), 0 or less when there are none or they spread
     /// (the stem is hidden and Z is a guess). None for the PCA baseline.
     pub stem_support: Option<f64>,
+    /// The cloud shows no stem below the bifurcation ([`refine::hidden_stem`]): the pose is
+    /// the bud and leaf's, Z from the shoot's proportions, v1 a stub along -Z, and the
+    /// picking point lies on the stem's expected line, not on seen points.
+    pub stem_hidden: bool,
     /// Time of the whole estimate: denoising, voxel filter, searches, refinement.
     pub elapsed: Duration,
 }
@@ -648,6 +652,7 @@ impl PoseEstimator {
             truncated: false,
             trimmed: 0,
             stem_support: None,
+            stem_hidden: false,
             elapsed: Duration::ZERO,
         };
         match params.method {
@@ -715,6 +720,16 @@ impl PoseEstimator {
                 }
                 if !est.truncated {
                     est.stop = Some(fit.stop);
+                }
+                // Only the estimator's own choice among hypotheses, with an up to find the
+                // cloud's bottom by (a single start is a study of that start).
+                if hypotheses.len() > 1
+                    && !est.truncated
+                    && let Some((pose, vertices)) = refine::hidden_stem(cloud, &est.pose, params.up)
+                {
+                    est.pose = pose;
+                    est.vertices = vertices.into_iter().collect();
+                    est.stem_hidden = true;
                 }
                 est.stem_support = Some(refine::stem_core_contrast(cloud, &est.pose));
             }

@@ -16,7 +16,7 @@
 //!   leaf's points near v0), kept for comparison.
 //! - [`Refine::Off`]: the paper's frame.
 
-use nalgebra::Vector3;
+use nalgebra::{Unit, Vector3};
 
 use super::frame::Pose;
 use super::loss::owners;
@@ -491,6 +491,13 @@ pub fn stem_support(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> f64 {
 /// The cloud's half of [`stem_support`]: (core - ring) / (core + ring + 1), in -1..1, of the
 /// points 2-12 mm below the origin along -Z (core: within 2 mm of the line, ring: 2-6 mm).
 pub fn stem_core_contrast(cloud: &[Point], pose: &Pose) -> f64 {
+    let (core, ring) = stem_window(cloud, pose);
+    (core - ring) / (core + ring + 1.0)
+}
+
+/// The points 2-12 mm below the origin along -Z, soft-counted: (within 2 mm of the line,
+/// 2-6 mm from it).
+pub fn stem_window(cloud: &[Point], pose: &Pose) -> (f64, f64) {
     let (o, z) = (pose.origin, pose.z());
     let (mut core, mut ring) = (0.0f64, 0.0f64);
     // Soft membership (a 0.5 mm ramp at every border), so that a point moved by rounding
@@ -508,7 +515,80 @@ pub fn stem_core_contrast(cloud: &[Point], pose: &Pose) -> f64 {
         core += along * c;
         ring += along * (1.0 - c) * ramp(SUPPORT_RING_M - d);
     }
-    (core - ring) / (core + ring + 1.0)
+    (core, ring)
+}
+
+/// A chosen pose whose stem window holds fewer points than this (soft count,
+/// [`stem_window`]) shows no stem below its origin...
+const HIDDEN_STEM_WINDOW_POINTS: f64 = 1.0;
+/// ...and when the origin also lies within this of the cloud's bottom along `up`, nothing
+/// hangs below the bifurcation: the stem is hidden, metres. (A stem in view, or a leaf
+/// hanging below the bud, puts the bottom lower; measured on the generator's clouds, which
+/// all show their stem, 5 mm changes no pose and 8 mm loses 3 of 511.)
+const HIDDEN_STEM_BOTTOM_M: f64 = 0.005;
+/// The cloud's bottom: the mean of this many lowest points along `up` (one point is noise).
+const BOTTOM_POINTS: usize = 5;
+/// The bud's tip is the farthest point from v0 at least this far off the leaf's direction:
+/// the bud and the leaf open 35-95 degrees apart, a blade's corners lie within about 20
+/// degrees of its tip (measured with `teabud eval-scene`: 20 degrees 83.4 %, 30 and 40
+/// degrees 84.9 % correct).
+const BUD_OFF_LEAF_DEG: f64 = 30.0;
+/// Where the stem's axis lies between a BL1 shoot's bud and leaf, as a share of the angle
+/// from the bud: the bud leans 5-25 degrees off the axis and the leaf 30-70 degrees to the
+/// other side (`source::synth::shoot`), so the axis is about 15 / 65 of the way from the
+/// bud (over those ranges: median error 4.3 degrees, 90 % within 8.7).
+pub const BUD_SHARE_OF_OPENING: f64 = 0.23;
+/// The stub v1 of a pose whose stem is hidden: this far down Z from v0, metres.
+const HIDDEN_STEM_STUB_M: f64 = 0.01;
+
+/// The pose of a shoot whose stem the cloud does not show (hidden behind a leaf, or lost by
+/// the camera on a thin stem), or None when `pose` shows one: its stem window is empty and
+/// its origin at the cloud's bottom along `up` ([`HIDDEN_STEM_BOTTOM_M`]). Without a stem
+/// the search has no stem arm to find and its Z is a guess (usually 40-70 degrees off). Here
+/// v0 is the cloud's bottom (the bud and the leaf both grow upwards from it), the leaf's tip
+/// the farthest point from it, the bud's the farthest point well off the leaf's direction,
+/// and Z lies between them ([`BUD_SHARE_OF_OPENING`]). Returns the pose and v0..v3, v1 a stub
+/// 10 mm down Z. `up` zero: None (no bottom to find).
+pub fn hidden_stem(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> Option<(Pose, [Point; 4])> {
+    let up = Vector3::from(up).try_normalize(1e-9)?;
+    let (core, ring) = stem_window(cloud, pose);
+    if core + ring >= HIDDEN_STEM_WINDOW_POINTS || cloud.len() < BOTTOM_POINTS {
+        return None;
+    }
+    // The lowest points, kept sorted by height in a fixed array.
+    let mut lowest = [(f64::INFINITY, Vector3::zeros()); BOTTOM_POINTS];
+    for p in cloud {
+        let (p, h) = (vec3(p), vec3(p).dot(&up));
+        if h < lowest[BOTTOM_POINTS - 1].0 {
+            let at = lowest
+                .iter()
+                .position(|l| h < l.0)
+                .unwrap_or(BOTTOM_POINTS - 1);
+            lowest.copy_within(at..BOTTOM_POINTS - 1, at + 1);
+            lowest[at] = (h, p);
+        }
+    }
+    let v0 = lowest.iter().map(|l| l.1).sum::<Vector3<f64>>() / BOTTOM_POINTS as f64;
+    if (pose.origin - v0).dot(&up) > HIDDEN_STEM_BOTTOM_M {
+        return None;
+    }
+    let farthest = |keep: &dyn Fn(&Vector3<f64>) -> bool| {
+        cloud
+            .iter()
+            .map(|p| vec3(p) - v0)
+            .filter(|w| keep(w))
+            .max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared()))
+    };
+    let leaf_tip = farthest(&|_| true)?;
+    let leaf = Unit::try_new(leaf_tip, 1e-6)?;
+    let off = BUD_OFF_LEAF_DEG.to_radians();
+    let bud_tip = farthest(&|w| w.angle(&leaf) > off)?;
+    let bud = Unit::try_new(bud_tip, 1e-6)?;
+    let z = bud.try_slerp(&leaf, BUD_SHARE_OF_OPENING, 1e-9)?;
+    let hidden = Pose::from_axes(v0, z.into_inner(), bud.cross(&leaf))?;
+    let stub = v0 - hidden.z() * HIDDEN_STEM_STUB_M;
+    let p = |w: Vector3<f64>| -> Point { w.cast::<f32>().into() };
+    Some((hidden, [p(v0), p(stub), p(v0 + bud_tip), p(v0 + leaf_tip)]))
 }
 
 /// Moves the origin `depth` metres away from the camera at `eye`, across Z: from the line

@@ -83,6 +83,9 @@ pub struct BudRecord {
     /// How clearly the cloud shows a stem below the origin (-1..1, see
     /// [`crate::pose::Estimate::stem_support`]); null without a pose.
     pub stem_support: Option<f64>,
+    /// The cloud showed no stem: Z comes from the bud and the leaf, and the picking point lies
+    /// where the stem should be ([`crate::pose::Estimate::stem_hidden`]).
+    pub stem_hidden: bool,
     /// Why there is no pose (no usable cloud, a degenerate cloud).
     pub no_pose: Option<String>,
     /// Stage times of the bud, ms (timing fields).
@@ -333,6 +336,7 @@ mod tests {
             truncated: false,
             trimmed: 0,
             stem_support: None,
+            stem_hidden: false,
             no_pose: Some("no cluster".into()),
             times_ms: BudTimes::default(),
         };
