@@ -515,7 +515,8 @@ fn create_dir(dir: &Path) -> Result<PathBuf, SinkError> {
     Ok(dir.to_path_buf())
 }
 
-/// Frames with boxes (green: posed, orange: no pose), pose axes and picking points.
+/// Frames with boxes (green: posed, yellow: posed without a stem in view, orange: no pose),
+/// pose axes and picking points.
 struct Annotate(PathBuf);
 
 impl Annotate {
@@ -532,10 +533,16 @@ impl Sink for Annotate {
         let mut canvas = Canvas::from_bytes(color.width, color.height, &color.rgb);
         for (bud, pose) in frame.record.buds.iter().zip(&frame.camera_poses) {
             // Caption: the bud's id in the record, its score, and the range to the origin
-            // (or that no pose was found).
+            // (or that no pose was found); "stem?" when the cloud showed no stem.
+            let hidden = if bud.stem_hidden { " stem?" } else { "" };
             let (text, bg) = match pose {
                 Some(p) => (
-                    format!("{} {:.2} {:.0}mm", bud.id, bud.score, p.origin.norm() * 1e3),
+                    format!(
+                        "{} {:.2} {:.0}mm{hidden}",
+                        bud.id,
+                        bud.score,
+                        p.origin.norm() * 1e3
+                    ),
                     [30, 140, 30],
                 ),
                 None => (
@@ -546,7 +553,12 @@ impl Sink for Annotate {
             canvas.label(bud.bbox[0], bud.bbox[1] - 10.0, &text, [255, 255, 255], bg);
             match pose {
                 Some(p) => {
-                    canvas.rect(bud.bbox, [60, 255, 60]);
+                    let frame_colour = if bud.stem_hidden {
+                        [255, 230, 60]
+                    } else {
+                        [60, 255, 60]
+                    };
+                    canvas.rect(bud.bbox, frame_colour);
                     canvas.axes(p, &frame.camera, 0.015);
                     // The picking point, a white cross (its distance below the origin is the
                     // same in every frame the record may be in).
