@@ -234,7 +234,8 @@ pub struct Estimate {
     pub stem_support: Option<f64>,
     /// The cloud shows no stem below the bifurcation ([`refine::hidden_stem`]): the pose is
     /// the bud and leaf's, Z from the shoot's proportions, v1 a stub along -Z, and the
-    /// picking point lies on the stem's expected line, not on seen points.
+    /// picking point lies on the stem's expected line, not on seen points. `loss` stays the
+    /// search's.
     pub stem_hidden: bool,
     /// Time of the whole estimate: denoising, voxel filter, searches, refinement.
     pub elapsed: Duration,

@@ -535,8 +535,9 @@ const BOTTOM_POINTS: usize = 5;
 const BUD_OFF_LEAF_DEG: f64 = 30.0;
 /// Where the stem's axis lies between a BL1 shoot's bud and leaf, as a share of the angle
 /// from the bud: the bud leans 5-25 degrees off the axis and the leaf 30-70 degrees to the
-/// other side (`source::synth::shoot`), so the axis is about 15 / 65 of the way from the
-/// bud (over those ranges: median error 4.3 degrees, 90 % within 8.7).
+/// other side (the BL1 proportions the renderer also draws from, `source::synth::shoot`),
+/// so the axis is about 15 / 65 of the way from the bud (over those ranges: median error
+/// 4.3 degrees, 90 % within 8.7).
 pub const BUD_SHARE_OF_OPENING: f64 = 0.23;
 /// The stub v1 of a pose whose stem is hidden: this far down Z from v0, metres.
 const HIDDEN_STEM_STUB_M: f64 = 0.01;
