@@ -235,6 +235,9 @@ pub struct PoseConfig {
     pub denoise_threshold_mm: f32,
     /// Stem axis depth behind its visible surface, mm.
     pub stem_axis_depth_mm: f64,
+    /// A cloud that shows no stem gets its pose from the bud and the leaf (`stem_hidden` in
+    /// the output); false leaves the search's guess.
+    pub hidden_stem: bool,
 }
 
 impl Default for PoseConfig {
@@ -257,6 +260,7 @@ impl Default for PoseConfig {
             denoise_mm: 1.5,
             denoise_threshold_mm: 1.5,
             stem_axis_depth_mm: 1.1,
+            hidden_stem: p.hidden_stem,
         }
     }
 }
@@ -284,6 +288,7 @@ impl PoseConfig {
             picking_distance: self.picking_mm / 1e3,
             up: self.up,
             stem_axis_depth: self.stem_axis_depth_mm / 1e3,
+            hidden_stem: self.hidden_stem,
             ..PoseParams::default()
         }
     }

@@ -449,14 +449,21 @@ fn a_cloud_without_its_stem_gets_z_from_the_bud_and_the_leaf() {
     // v1 is a stub down Z, so the vertices give the reported frame.
     let from_vertices = teabud::pose::Pose::from_vertices(&est.vertices).unwrap();
     assert!(from_vertices.z().angle(&est.pose.z()) < 1e-4);
-    // A single start is a study of the search: no hidden-stem step, and Z is far off.
-    let single = PoseParams {
-        init: Init::Geodesic,
-        ..params
-    };
-    let searched = e.estimate(&f.points, &single).unwrap();
-    assert!(!searched.stem_hidden);
-    assert!(Deviation::between(&searched.pose, &truth).z_deg > 30.0);
+    // With the step off, or with a single start (a study of the search), Z is far off.
+    for alone in [
+        PoseParams {
+            hidden_stem: false,
+            ..params
+        },
+        PoseParams {
+            init: Init::Geodesic,
+            ..params
+        },
+    ] {
+        let searched = e.estimate(&f.points, &alone).unwrap();
+        assert!(!searched.stem_hidden);
+        assert!(Deviation::between(&searched.pose, &truth).z_deg > 30.0);
+    }
     // Without an up there is no bottom to find.
     let no_up = PoseParams {
         up: [0.0; 3],

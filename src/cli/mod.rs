@@ -130,6 +130,10 @@ pub struct PoseArgs {
     /// clouds; the refinement discounts depth noise along the rays from it.
     #[arg(long, default_value = "0,0,0", value_parser = parse_vec3)]
     viewpoint: [f32; 3],
+    /// Leave a cloud that shows no stem to the search's guess (by default its pose comes from
+    /// the bud and the leaf, `stem_hidden`).
+    #[arg(long = "no-hidden-stem")]
+    no_hidden_stem: bool,
 }
 
 impl PoseArgs {
@@ -162,6 +166,7 @@ impl PoseArgs {
             up: self.up.map(|c| c as f64),
             viewpoint: self.viewpoint.map(|c| c as f64),
             stem_axis_depth: self.stem_axis_depth_mm / 1e3,
+            hidden_stem: !self.no_hidden_stem,
         };
         p.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(p)

@@ -106,6 +106,11 @@ pub struct PoseParams {
     /// median offset is 1.1 mm, and moving it lifts the correct rate by 0.5 point and cuts the
     /// median origin error from 2.0 to 1.6 mm. 0 leaves the origin on the surface line.
     pub stem_axis_depth: f64,
+    /// A cloud that shows no stem gets its pose from the bud and the leaf
+    /// ([`refine::hidden_stem`], [`Estimate::stem_hidden`]); false leaves the search's
+    /// guess. Measured with `teabud eval-scene` (511 buds cut with the true boxes): 82.8 ->
+    /// 84.9 % correct, the generator's clouds (all with their stem) 88.5 -> 88.6 %.
+    pub hidden_stem: bool,
     /// The camera centre in the cloud's frame (the origin for clouds in the camera frame):
     /// the refinement discounts depth noise along the rays from it. A cloud moved into
     /// another frame must bring its viewpoint along.
@@ -131,6 +136,7 @@ impl Default for PoseParams {
             up: [0.0, -1.0, 0.0],
             viewpoint: [0.0; 3],
             stem_axis_depth: 0.0011,
+            hidden_stem: true,
         }
     }
 }
@@ -724,7 +730,8 @@ impl PoseEstimator {
                 }
                 // Only the estimator's own choice among hypotheses, with an up to find the
                 // cloud's bottom by (a single start is a study of that start).
-                if hypotheses.len() > 1
+                if params.hidden_stem
+                    && hypotheses.len() > 1
                     && !est.truncated
                     && let Some((pose, vertices)) = refine::hidden_stem(cloud, &est.pose, params.up)
                 {
