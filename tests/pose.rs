@@ -374,25 +374,34 @@ fn a_spare_arm_gives_a_short_stem_beside_a_wide_leaf_its_arm() {
     );
 }
 
-/// A cut cloud from a rendered frame that holds a piece of something else
-/// (`tests/fixtures/pose/two_trims.json`, see its `what`): the first trim leaves part of the
-/// piece, the second cuts it off and the pose comes out right.
-#[test]
-fn a_second_trim_round_cuts_what_the_first_left() {
-    #[derive(serde::Deserialize)]
-    struct Fixture {
-        up: [f64; 3],
-        vertices: [Point; 4],
-        points: Vec<Point>,
-    }
-    let f: Fixture =
-        serde_json::from_str(include_str!("fixtures/pose/two_trims.json")).expect("fixture");
+/// A cut cloud from a rendered frame (`tests/fixtures/pose/*.json`): the frame's `up`, the
+/// true `vertices` v0..v3 and the cut's `points`, all in the camera frame.
+#[derive(serde::Deserialize)]
+struct RenderedCut {
+    up: [f64; 3],
+    vertices: [Point; 4],
+    points: Vec<Point>,
+}
+
+/// The fixture, its true pose, and the default parameters with the frame's up and a budget
+/// no fit reaches.
+fn rendered_cut(json: &str) -> (RenderedCut, teabud::pose::Pose, PoseParams) {
+    let f: RenderedCut = serde_json::from_str(json).expect("fixture");
     let truth = teabud::pose::Pose::from_vertices(&f.vertices).expect("a proper shoot");
     let params = PoseParams {
         up: f.up,
         budget: Duration::from_secs(60),
         ..PoseParams::default()
     };
+    (f, truth, params)
+}
+
+/// A cut cloud from a rendered frame that holds a piece of something else
+/// (`tests/fixtures/pose/two_trims.json`, see its `what`): the first trim leaves part of the
+/// piece, the second cuts it off and the pose comes out right.
+#[test]
+fn a_second_trim_round_cuts_what_the_first_left() {
+    let (f, truth, params) = rendered_cut(include_str!("fixtures/pose/two_trims.json"));
     let right = |e: &teabud::pose::Estimate| Deviation::between(&e.pose, &truth).correct();
     let mut e = PoseEstimator::new();
     let est = e.estimate(&f.points, &params).unwrap();
@@ -428,20 +437,7 @@ fn a_second_trim_round_cuts_what_the_first_left() {
 /// step builds the pose from the bud and the leaf instead.
 #[test]
 fn a_cloud_without_its_stem_gets_z_from_the_bud_and_the_leaf() {
-    #[derive(serde::Deserialize)]
-    struct Fixture {
-        up: [f64; 3],
-        vertices: [Point; 4],
-        points: Vec<Point>,
-    }
-    let f: Fixture =
-        serde_json::from_str(include_str!("fixtures/pose/hidden_stem.json")).expect("fixture");
-    let truth = teabud::pose::Pose::from_vertices(&f.vertices).expect("a proper shoot");
-    let params = PoseParams {
-        up: f.up,
-        budget: Duration::from_secs(60),
-        ..PoseParams::default()
-    };
+    let (f, truth, params) = rendered_cut(include_str!("fixtures/pose/hidden_stem.json"));
     let mut e = PoseEstimator::new();
     let est = e.estimate(&f.points, &params).unwrap();
     let dev = Deviation::between(&est.pose, &truth);

@@ -616,17 +616,14 @@ impl Extractor {
             }
         }
         if params.stem_join
-            && let Some(up) = depth.up
+            && let Some(up) = depth.up.map(Vector3::from).filter(|u| u.norm() > 0.0)
         {
-            let up = Vector3::from(up);
-            if up.norm() > 0.0 {
-                stats.stem_joined = self.join_stem(
-                    best,
-                    stats.clusters,
-                    &up.normalize(),
-                    f64::from(stats.eps_m),
-                );
-            }
+            stats.stem_joined = self.join_stem(
+                best,
+                stats.clusters,
+                &up.normalize(),
+                f64::from(stats.eps_m),
+            );
         }
         if params.colour_rescue
             && let (Some(rgb), Some(bg)) = (depth.rgb, &background)
@@ -1151,6 +1148,16 @@ fn pixel_rect(bbox: [f32; 4], margin: f32, camera: &Intrinsics) -> Option<[u32; 
 mod tests {
     use super::*;
 
+    /// A depth frame in millimetres, without colour or up.
+    fn mm_view(data: &[u16]) -> DepthView<'_> {
+        DepthView {
+            data,
+            scale: 0.001,
+            rgb: None,
+            up: None,
+        }
+    }
+
     fn camera() -> Intrinsics {
         Intrinsics::pinhole(64, 48, 60.0, 60.0, 31.5, 23.5)
     }
@@ -1231,35 +1238,20 @@ mod tests {
         let mut ex = Extractor::new();
         let mut out = vec![[1.0; 3]];
         let zeros = vec![0u16; 64 * 48];
-        let view = DepthView {
-            data: &zeros,
-            scale: 0.001,
-            rgb: None,
-            up: None,
-        };
+        let view = mm_view(&zeros);
         assert_eq!(
             ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
             Err(NoCloud::NoDepth { pixels: 100 })
         );
         assert!(out.is_empty());
         let far = vec![5000u16; 64 * 48];
-        let view = DepthView {
-            data: &far,
-            scale: 0.001,
-            rgb: None,
-            up: None,
-        };
+        let view = mm_view(&far);
         assert!(matches!(
             ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
             Err(NoCloud::OutOfRange { valid: 100 })
         ));
         let short = vec![300u16; 10];
-        let view = DepthView {
-            data: &short,
-            scale: 0.001,
-            rgb: None,
-            up: None,
-        };
+        let view = mm_view(&short);
         assert!(matches!(
             ex.extract(view, &cam, [10.0, 10.0, 20.0, 20.0], &params, &mut out),
             Err(NoCloud::FrameMismatch { .. })
@@ -1296,10 +1288,8 @@ mod tests {
         let mut out = Vec::new();
         let bbox = WALL_BOX;
         let with = |rgb| DepthView {
-            data: &depth,
-            scale: 0.001,
             rgb,
-            up: None,
+            ..mm_view(&depth)
         };
         let stem_kept = |ex: &Extractor| {
             ex.cluster_pixels()
@@ -1374,12 +1364,7 @@ mod tests {
         // The wall scene: one DBSCAN cluster without the background step, the plate and the
         // free part of the stem with it.
         let (cam, depth) = wall_scene();
-        let view = DepthView {
-            data: &depth,
-            scale: 0.001,
-            rgb: None,
-            up: None,
-        };
+        let view = mm_view(&depth);
         let params = wall_params();
         let mut ex = Extractor::new();
         let mut out = Vec::new();
@@ -1429,12 +1414,7 @@ mod tests {
         };
         let mut ex = Extractor::new();
         let mut out = Vec::new();
-        let view = DepthView {
-            data: &depth,
-            scale: 0.001,
-            rgb: None,
-            up: None,
-        };
+        let view = mm_view(&depth);
         let stats = ex
             .extract(view, &cam, [18.0, 10.0, 46.0, 38.0], &params, &mut out)
             .unwrap();
@@ -1480,10 +1460,8 @@ mod tests {
         let mut out = Vec::new();
         let mut run = |up: Option<[f64; 3]>, params: &ExtractParams| {
             let view = DepthView {
-                data: &depth,
-                scale: 0.001,
-                rgb: None,
                 up,
+                ..mm_view(&depth)
             };
             let stats = ex.extract(view, &cam, bbox, params, &mut out).unwrap();
             let stem = ex.cluster_pixels().iter().filter(|&&k| on_stem(k)).count();
@@ -1527,12 +1505,7 @@ mod tests {
                 _ => 450,
             })
             .collect();
-        let view = DepthView {
-            data: &depth,
-            scale: 0.001,
-            rgb: None,
-            up: None,
-        };
+        let view = mm_view(&depth);
         let params = wall_params();
         let bbox = [12.0, 10.0, 52.0, 38.0];
         let mut ex = Extractor::new();

@@ -559,7 +559,8 @@ pub fn hidden_stem(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> Option<(Pose, 
     // The lowest points, kept sorted by height in a fixed array.
     let mut lowest = [(f64::INFINITY, Vector3::zeros()); BOTTOM_POINTS];
     for p in cloud {
-        let (p, h) = (vec3(p), vec3(p).dot(&up));
+        let p = vec3(p);
+        let h = p.dot(&up);
         if h < lowest[BOTTOM_POINTS - 1].0 {
             let at = lowest
                 .iter()
