@@ -442,15 +442,24 @@ fn a_cloud_without_its_stem_gets_z_from_the_bud_and_the_leaf() {
     let est = e.estimate(&f.points, &params).unwrap();
     let dev = Deviation::between(&est.pose, &truth);
     assert!(est.stem_hidden && dev.correct(), "{dev:?}");
+    // The first start already finds nothing below its origin at the cloud's bottom, so the
+    // other starts are not searched (with the step off, every one is).
+    let hidden_off = PoseParams {
+        hidden_stem: false,
+        ..params
+    };
+    let all = e.estimate(&f.points, &hidden_off).unwrap().searches;
+    assert!(
+        est.searches == 1 && all > 1,
+        "{} searches, {all} with the step off",
+        est.searches
+    );
     // v1 is a stub down Z, so the vertices give the reported frame.
     let from_vertices = teabud::pose::Pose::from_vertices(&est.vertices).unwrap();
     assert!(from_vertices.z().angle(&est.pose.z()) < 1e-4);
     // With the step off, or with a single start (a study of the search), Z is far off.
     for alone in [
-        PoseParams {
-            hidden_stem: false,
-            ..params
-        },
+        hidden_off,
         PoseParams {
             init: Init::Geodesic,
             ..params

@@ -263,6 +263,8 @@ pub struct PoseEstimator {
     trim_source: Vec<Point>,
     /// The standing fit's cloud while a trim's refit runs (restored if the refit fails).
     first_cloud: Vec<Point>,
+    /// Index of the hypothesis whose fit won the last [`Self::estimate_once`].
+    won: usize,
 }
 
 impl PoseParams {
@@ -525,7 +527,7 @@ impl PoseEstimator {
         points: &[Point],
         params: &PoseParams,
     ) -> Result<Estimate, EstimateError> {
-        let mut best = self.estimate_once(points, params)?;
+        let mut best = self.estimate_once(points, params, None)?;
         if params.trim <= 0.0 || params.method != Method::Opvsm {
             return Ok(best);
         }
@@ -556,7 +558,9 @@ impl PoseEstimator {
                 ..*params
             };
             let kept = std::mem::take(&mut self.trimmed);
-            let refit = self.estimate_once(&kept, &again);
+            // The refit tries the start that won the standing fit first: the trimmed cloud
+            // is mostly the same shoot, so it is usually confident at once.
+            let refit = self.estimate_once(&kept, &again, Some(self.won));
             self.trimmed = kept;
             match refit {
                 Ok(mut next) if !next.truncated => {
@@ -578,11 +582,13 @@ impl PoseEstimator {
         Ok(best)
     }
 
-    /// One fit of the bud in `points` (no trimming).
+    /// One fit of the bud in `points` (no trimming); `lead` is the index of the start
+    /// hypothesis to try first (the others follow in their order).
     fn estimate_once(
         &mut self,
         points: &[Point],
         params: &PoseParams,
+        lead: Option<usize>,
     ) -> Result<Estimate, EstimateError> {
         let start = Instant::now();
         params.validate().map_err(EstimateError::Params)?;
@@ -687,7 +693,12 @@ impl PoseEstimator {
                         _ => &single,
                     };
                 let mut best: Option<(f64, Fit)> = None;
-                for &(start, up, spare) in hypotheses {
+                let lead = lead.filter(|&i| i < hypotheses.len());
+                let order = lead
+                    .into_iter()
+                    .chain((0..hypotheses.len()).filter(|&i| Some(i) != lead));
+                for i in order {
+                    let (start, up, spare) = hypotheses[i];
                     let fit = self.fit(cloud, &axes, params, start, up, spare, deadline, &mut est);
                     let score = if hypotheses.len() > 1 {
                         fit.support
@@ -698,6 +709,7 @@ impl PoseEstimator {
                     let stop = fit.stop;
                     if best.as_ref().is_none_or(|b| score > b.0) {
                         best = Some((score, fit));
+                        self.won = i;
                     }
                     if stop != Stop::Converged {
                         // Report why the search was cut, even when an earlier, converged
@@ -709,6 +721,20 @@ impl PoseEstimator {
                     // A well-supported stem ends the search for hypotheses: most clouds need
                     // only the first (and the median time stays near one search).
                     if best.as_ref().is_some_and(|b| b.0 >= CONFIDENT_STEM_SUPPORT) {
+                        break;
+                    }
+                    // So does a best fit with nothing below its origin at the cloud's bottom:
+                    // the stem is hidden, the pose comes from the bud and the leaf (below)
+                    // whichever start found that origin, and the other starts would only
+                    // take a bud or a leaf for the stem. Measured with the refit's lead
+                    // (`estimate`): a quarter less pose time; correct poses 773 -> 772 of
+                    // 1 205 matched on 72 fresh frames, 43 of 53 on the sample as before.
+                    if params.hidden_stem
+                        && hypotheses.len() > 1
+                        && best.as_ref().is_some_and(|b| {
+                            refine::hidden_stem(cloud, &b.1.pose, params.up).is_some()
+                        })
+                    {
                         break;
                     }
                 }
