@@ -728,7 +728,8 @@ impl PoseEstimator {
                     // whichever start found that origin, and the other starts would only
                     // take a bud or a leaf for the stem. Measured with the refit's lead
                     // (`estimate`): a quarter less pose time; correct poses 773 -> 772 of
-                    // 1 205 matched on 72 fresh frames, 43 of 53 on the sample as before.
+                    // 1 205 matched on 72 fresh frames, 43 of 53 on the sample as before,
+                    // 0.3-0.7 points fewer on rendered frames (docs/pose.md step 4).
                     if params.hidden_stem
                         && hypotheses.len() > 1
                         && best.as_ref().is_some_and(|b| {
