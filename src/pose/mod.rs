@@ -723,7 +723,8 @@ impl PoseEstimator {
                     if best.as_ref().is_some_and(|b| b.0 >= CONFIDENT_STEM_SUPPORT) {
                         break;
                     }
-                    // So does a best fit with nothing below its origin at the cloud's bottom:
+                    // So does a best fit with nothing below its origin at the cloud's bottom
+                    // (tested on the fit's own pose, before step 7's move onto the axis):
                     // the stem is hidden, the pose comes from the bud and the leaf (below)
                     // whichever start found that origin, and the other starts would only
                     // take a bud or a leaf for the stem. Measured with the refit's lead
