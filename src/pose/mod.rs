@@ -263,8 +263,6 @@ pub struct PoseEstimator {
     trim_source: Vec<Point>,
     /// The standing fit's cloud while a trim's refit runs (restored if the refit fails).
     first_cloud: Vec<Point>,
-    /// Index of the hypothesis whose fit won the last [`Self::estimate_once`].
-    won: usize,
 }
 
 impl PoseParams {
@@ -527,7 +525,7 @@ impl PoseEstimator {
         points: &[Point],
         params: &PoseParams,
     ) -> Result<Estimate, EstimateError> {
-        let mut best = self.estimate_once(points, params, None)?;
+        let (mut best, mut won) = self.estimate_once(points, params, None)?;
         if params.trim <= 0.0 || params.method != Method::Opvsm {
             return Ok(best);
         }
@@ -560,16 +558,17 @@ impl PoseEstimator {
             let kept = std::mem::take(&mut self.trimmed);
             // The refit tries the start that won the standing fit first: the trimmed cloud
             // is mostly the same shoot, so it is usually confident at once.
-            let refit = self.estimate_once(&kept, &again, Some(self.won));
+            let refit = self.estimate_once(&kept, &again, Some(won));
             self.trimmed = kept;
             match refit {
-                Ok(mut next) if !next.truncated => {
+                Ok((mut next, next_won)) if !next.truncated => {
                     next.points_in = points_in;
                     next.iterations += best.iterations;
                     next.searches += best.searches;
                     next.trimmed = best.trimmed + dropped;
                     next.elapsed += best.elapsed;
                     best = next;
+                    won = next_won;
                     std::mem::swap(&mut self.trim_source, &mut self.trimmed);
                 }
                 // A refit that failed or was cut short: the fit before it stands.
@@ -583,14 +582,16 @@ impl PoseEstimator {
     }
 
     /// One fit of the bud in `points` (no trimming); `lead` is the index of the start
-    /// hypothesis to try first (the others follow in their order).
+    /// hypothesis to try first (the others follow in their order). Returns the estimate and
+    /// the index of the hypothesis whose fit it reports (0 with a single start).
     fn estimate_once(
         &mut self,
         points: &[Point],
         params: &PoseParams,
         lead: Option<usize>,
-    ) -> Result<Estimate, EstimateError> {
+    ) -> Result<(Estimate, usize), EstimateError> {
         let start = Instant::now();
+        let mut won = 0;
         params.validate().map_err(EstimateError::Params)?;
         let deadline = start + params.budget;
         let need = params.n + 1;
@@ -693,6 +694,7 @@ impl PoseEstimator {
                         _ => &single,
                     };
                 let mut best: Option<(f64, Fit)> = None;
+                let mut best_hidden = false;
                 let lead = lead.filter(|&i| i < hypotheses.len());
                 let order = lead
                     .into_iter()
@@ -708,8 +710,15 @@ impl PoseEstimator {
                     } - if spare > 0 { SPARE_MARGIN } else { 0.0 };
                     let stop = fit.stop;
                     if best.as_ref().is_none_or(|b| score > b.0) {
+                        // Whether this fit shows a hidden stem (see below), tested once per
+                        // new best; a confident one cannot (its stem window is full) and ends
+                        // the starts anyway.
+                        best_hidden = score < CONFIDENT_STEM_SUPPORT
+                            && params.hidden_stem
+                            && hypotheses.len() > 1
+                            && refine::hidden_stem(cloud, &fit.pose, params.up).is_some();
                         best = Some((score, fit));
-                        self.won = i;
+                        won = i;
                     }
                     if stop != Stop::Converged {
                         // Report why the search was cut, even when an earlier, converged
@@ -731,12 +740,7 @@ impl PoseEstimator {
                     // (`estimate`): a quarter less pose time; correct poses 773 -> 772 of
                     // 1 205 matched on 72 fresh frames, 43 of 53 on the sample as before,
                     // 0.3-0.7 points fewer on rendered frames (docs/pose.md step 4).
-                    if params.hidden_stem
-                        && hypotheses.len() > 1
-                        && best.as_ref().is_some_and(|b| {
-                            refine::hidden_stem(cloud, &b.1.pose, params.up).is_some()
-                        })
-                    {
+                    if best_hidden {
                         break;
                     }
                 }
@@ -773,7 +777,7 @@ impl PoseEstimator {
         est.picking_point = est.pose.picking_point(params.picking_distance);
         est.elapsed = start.elapsed();
         self.cloud = owned;
-        Ok(est)
+        Ok((est, won))
     }
 }
 
