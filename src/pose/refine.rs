@@ -215,6 +215,16 @@ const JUNCTION_BIAS_M: f64 = 0.0045;
 /// correct at 1 mm noise, 88.0 -> 90.0 % at 2 mm (3-5 mm and 3-8 points all within 0.4).
 const JUNCTION_NEIGHBOUR_RADIUS_M: f32 = 0.004;
 const JUNCTION_NEIGHBOURS: usize = 5;
+/// The off-stem points that mark the bifurcation are the lowest of one run without a gap
+/// along the stem of more than [`JUNCTION_GAP_M`], walked down from this share of them (the
+/// lower quartile): a piece of another shoot or a leaf beside the stem, below the junction
+/// and apart from it along the stem, otherwise sets the low quantile and puts the
+/// bifurcation too low. Measured (correct poses, detector, 72 fresh frames): 772 -> 792 of
+/// 1 205; eval-scene, 20 recordings: 83.9 -> 84.1 % at 1 mm, 70.1 -> 71.3 % at 2 mm; the
+/// sample 43 -> 42 of 53 (one pose at 5.4 mm). Gaps of 1.5-3 mm and a walk from the median
+/// gave the same within 4 poses.
+const JUNCTION_GAP_M: f64 = 0.002;
+const JUNCTION_RUN_FROM: f64 = 0.25;
 
 /// Depth noise of a D4xx lies along the viewing ray and is several times the lateral error,
 /// so the stem line is fitted with the ray component of the spread shrunk by this factor
@@ -410,9 +420,15 @@ fn junction_pass(
             .min(63)
             .min(count - 1);
         heights.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        // Off-stem points below a gap along the stem are not the shoot's: walk down from the
+        // lower quartile while the heights stay close, and count from there.
+        let mut lo = ((count as f64 * JUNCTION_RUN_FROM) as usize).min(count - 1);
+        while lo > 0 && heights[lo].0 - heights[lo - 1].0 <= JUNCTION_GAP_M {
+            lo -= 1;
+        }
         let mut k = 0;
-        let mut h = heights[rank].0;
-        for &(s, i) in heights.iter() {
+        let mut h = heights[(lo + rank).min(count - 1)].0;
+        for &(s, i) in heights[lo..].iter() {
             if supported(i) {
                 if k == rank {
                     h = s;
@@ -702,6 +718,36 @@ mod tests {
         );
         let tilt = p.z().dot(&Vector3::new(0.0, -1.0, 0.0)).acos().to_degrees();
         assert!(tilt < 3.0, "Z {tilt} degrees off the stem");
+    }
+
+    #[test]
+    fn a_piece_beside_the_stem_below_the_junction_does_not_lower_it() {
+        // A 6 x 8 mm patch (another shoot's leaf) 6 mm beside the stem, 7-13 mm below v0:
+        // more points than the low quantile's rank, 6 mm below the bud's and the leaf's
+        // lowest off-stem points. Counted, it put the origin 15 mm off (11.5 mm lower).
+        let (mut cloud, [v0, stem, bud, leaf]) = three_arms(3);
+        for i in 0..12 {
+            for k in 0..9 {
+                cloud.push([0.006 + k as f32 * 0.0007, 0.007 + i as f32 * 0.0005, 0.3]);
+            }
+        }
+        let vertices = [v0, stem, bud, leaf];
+        let paper = Pose::from_vertices(&vertices).unwrap();
+        let mut bufs = RefineBuffers::default();
+        let p = refine(
+            &cloud,
+            &vertices,
+            paper,
+            Refine::Junction,
+            [0.0; 3],
+            &mut bufs,
+        );
+        let (clean, _) = three_arms(3);
+        let p0 = refine(&clean, &vertices, paper, Refine::Junction, [0.0; 3], &mut bufs);
+        let moved = (p.origin - p0.origin).norm();
+        assert!(moved < 0.001, "origin moved {:.1} mm", moved * 1e3);
+        let off = (p.origin - vec3(&v0)).norm();
+        assert!(off < 0.005, "origin {:.1} mm off", off * 1e3);
     }
 
     #[test]
