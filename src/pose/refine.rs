@@ -221,8 +221,8 @@ const JUNCTION_NEIGHBOURS: usize = 5;
 /// and apart from it along the stem, otherwise sets the low quantile and puts the
 /// bifurcation too low. Measured (correct poses, detector, 72 fresh frames): 772 -> 792 of
 /// 1 205; eval-scene, 20 recordings: 83.9 -> 84.1 % at 1 mm, 70.1 -> 71.3 % at 2 mm; the
-/// sample 43 -> 42 of 53 (one pose at 5.4 mm). Gaps of 1.5-3 mm and a walk from the median
-/// gave the same within 4 poses.
+/// sample 43 -> 42 of 53 (one pose at 5.4 mm). Gaps of 1.5-3 mm gave 785-792 on those
+/// frames, a walk from the median 793.
 const JUNCTION_GAP_M: f64 = 0.002;
 const JUNCTION_RUN_FROM: f64 = 0.25;
 
@@ -722,9 +722,10 @@ mod tests {
 
     #[test]
     fn a_piece_beside_the_stem_below_the_junction_does_not_lower_it() {
-        // A 6 x 8 mm patch (another shoot's leaf) 6 mm beside the stem, 7-13 mm below v0:
-        // more points than the low quantile's rank, 6 mm below the bud's and the leaf's
-        // lowest off-stem points. Counted, it put the origin 15 mm off (11.5 mm lower).
+        // A 6 x 6 mm patch (another shoot's leaf) 6-12 mm beside the stem, 7-12.5 mm below
+        // v0: more points than the low quantile's rank, 7 mm below the bud's and the leaf's
+        // lowest off-stem points. Counted, it put the origin 15 mm off v0, 11.6 mm below
+        // where it is without the patch.
         let (mut cloud, [v0, stem, bud, leaf]) = three_arms(3);
         for i in 0..12 {
             for k in 0..9 {
@@ -743,7 +744,14 @@ mod tests {
             &mut bufs,
         );
         let (clean, _) = three_arms(3);
-        let p0 = refine(&clean, &vertices, paper, Refine::Junction, [0.0; 3], &mut bufs);
+        let p0 = refine(
+            &clean,
+            &vertices,
+            paper,
+            Refine::Junction,
+            [0.0; 3],
+            &mut bufs,
+        );
         let moved = (p.origin - p0.origin).norm();
         assert!(moved < 0.001, "origin moved {:.1} mm", moved * 1e3);
         let off = (p.origin - vec3(&v0)).norm();
