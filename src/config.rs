@@ -227,7 +227,8 @@ pub struct PoseConfig {
     /// Picking point below the origin along the stem, mm.
     pub picking_mm: f64,
     /// World-up in the camera frame (the stem prior); overridden by `output.camera_to_base`
-    /// when that is set (the base's +Z seen from the camera).
+    /// when that is set (the base's +Z seen from the camera), and by a frame's own `up`
+    /// when its source carries one (a recording's `frames.jsonl`).
     pub up: [f64; 3],
     /// Ray-median denoising radius for noisy clouds, mm (0: off).
     pub denoise_mm: f32,

@@ -612,6 +612,61 @@ fn eval_replay_breakdown_accounts_for_every_matched_bud() {
     assert_eq!(no_stem, m["no_stem"].as_u64().unwrap());
 }
 
+/// The poses (origin and rotation) of a replay's JSON Lines, frame by frame.
+fn replay_poses(recording: &Path, extra: &[&str], out: &Path) -> Vec<serde_json::Value> {
+    let target = format!("jsonl:{}", out.display());
+    let mut args = vec!["replay", recording.to_str().unwrap(), "--output", &target];
+    args.extend_from_slice(extra);
+    let o = teabud(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::read_to_string(out)
+        .unwrap()
+        .lines()
+        .flat_map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v["buds"].as_array().unwrap().clone()
+        })
+        .map(|b| b["pose"].clone())
+        .collect()
+}
+
+#[test]
+fn replay_takes_each_frames_up_from_the_recording_before_the_config() {
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");
+    let tmp = tempfile::tempdir().unwrap();
+    let shipped = replay_poses(&sample, &[], &tmp.path().join("a.jsonl"));
+    assert!(shipped.iter().filter(|p| !p.is_null()).count() > 30);
+    // The sample's frames carry their up: a config's other up changes nothing.
+    let config = tmp.path().join("sideways.toml");
+    std::fs::write(&config, "[pose]\nup = [1.0, 0.0, 0.0]\n").unwrap();
+    let sideways = replay_poses(
+        &sample,
+        &["--config", config.to_str().unwrap()],
+        &tmp.path().join("b.jsonl"),
+    );
+    assert_eq!(shipped, sideways);
+    // Without it the config's (image-up, 50 degrees off the camera's true up) is used.
+    let bare = tmp.path().join("bare");
+    std::fs::create_dir(&bare).unwrap();
+    for e in std::fs::read_dir(&sample).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), bare.join(e.file_name())).unwrap();
+    }
+    let lines: Vec<String> = std::fs::read_to_string(bare.join("frames.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("up").expect("an up");
+            v.to_string()
+        })
+        .collect();
+    std::fs::write(bare.join("frames.jsonl"), lines.join("\n") + "\n").unwrap();
+    let image_up = replay_poses(&bare, &[], &tmp.path().join("c.jsonl"));
+    assert_eq!(image_up.len(), shipped.len());
+    assert_ne!(image_up, shipped);
+}
+
 #[test]
 fn replay_of_a_missing_recording_or_bad_output_is_a_clear_error() {
     let o = teabud(&["replay", "/no/such/recording", "--detector", "truth"]);

@@ -454,3 +454,29 @@ fn a_damaged_directory_recording_names_the_file_and_line() {
         "{e}"
     );
 }
+
+#[test]
+fn a_directory_recording_carries_each_frames_up_and_rejects_a_bad_one() {
+    let mut frames = all_frames(open(bag()).unwrap().as_mut());
+    let info = open(bag()).unwrap().info().clone();
+    assert!(frames.iter().all(|f| f.up.is_none()), "a bag carries no up");
+    let up = [0.0, -0.6, -0.8];
+    frames[0].up = Some(up);
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = DirWriter::create(dir.path(), &CameraFile::of(&info)).unwrap();
+    frames.iter().for_each(|f| w.write(f).unwrap());
+    w.finish().unwrap();
+    let back = all_frames(open(dir.path()).unwrap().as_mut());
+    assert_eq!(back[0].up, Some(up));
+    assert_eq!(back[1].up, None);
+    let index = dir.path().join("frames.jsonl");
+    let text = std::fs::read_to_string(&index).unwrap();
+    assert!(!text.lines().nth(1).unwrap().contains("up"), "{text}");
+    // Not a unit vector: the error names the file, the line and the field.
+    std::fs::write(&index, text.replacen("[0.0,-0.6,-0.8]", "[0.0,0.0,0.0]", 1)).unwrap();
+    let e = open(dir.path()).err().expect("an error").to_string();
+    assert!(
+        e.contains("frames.jsonl") && e.contains("line 1") && e.contains("`up`"),
+        "{e}"
+    );
+}

@@ -108,6 +108,7 @@ pub fn write_scene(
             color_intrinsics: cam,
             depth_to_color: Default::default(),
             aligned: true,
+            up: Some(f.up),
         };
         writer.write(&frame)?;
         gt_frames.push(serde_json::json!({"seq": k, "timestamp_ms": f.timestamp_ms, "up": f.up, "buds": f.buds}));

@@ -361,7 +361,12 @@ fn detect_stage(
             depth_scale: frame.depth_scale,
             color: frame.color,
             camera,
-            up: options.up_by_seq.get(&frame.seq).copied().unwrap_or(up),
+            up: options
+                .up_by_seq
+                .get(&frame.seq)
+                .copied()
+                .or(frame.up)
+                .unwrap_or(up),
             // Live: the budget runs from capture. Lossless: from the start of detection, as
             // the wait before it is the replay reading ahead, not the camera's latency (so a
             // replay's poses do not depend on how far ahead it read).

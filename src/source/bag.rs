@@ -687,6 +687,7 @@ impl BagSource {
                 color_intrinsics: self.info.color.unwrap_or(self.info.depth),
                 depth_to_color: self.info.depth_to_color,
                 aligned: false,
+                up: None,
             });
             self.seq += 1;
         }

@@ -557,6 +557,7 @@ impl Db3Source {
             color_intrinsics: self.info.color.unwrap_or(self.info.depth),
             depth_to_color: self.info.depth_to_color,
             aligned: false,
+            up: None,
         })
     }
 }

@@ -33,6 +33,10 @@ pub struct FrameLine {
     pub depth_timestamp_ms: f64,
     /// Colour timestamp, ms.
     pub color_timestamp_ms: Option<f64>,
+    /// World-up in the camera frame at capture (unit vector; the arm's pose or an IMU), if
+    /// known: the pose's stem prior for this frame, in place of the config's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub up: Option<[f64; 3]>,
 }
 
 /// Frames of a directory recording.
@@ -78,6 +82,20 @@ impl DirSource {
                     offset: here,
                     message: format!("line {}: {e}", n + 1),
                 })?;
+            if let Some(up) = parsed.up {
+                let norm = up.iter().map(|v| v * v).sum::<f64>().sqrt();
+                // A NaN fails the range check too.
+                if !(0.99..=1.01).contains(&norm) {
+                    return Err(SourceError::Corrupt {
+                        path: index.clone(),
+                        offset: here,
+                        message: format!(
+                            "line {}: field `up` must be a unit vector, got {up:?}",
+                            n + 1
+                        ),
+                    });
+                }
+            }
             lines.push(parsed);
         }
         let info = StreamInfo {
@@ -146,6 +164,7 @@ impl DirSource {
             color_intrinsics: self.camera.color,
             depth_to_color: self.camera.depth_to_color,
             aligned: self.camera.aligned,
+            up: line.up,
         })
     }
 }
@@ -223,6 +242,7 @@ impl DirWriter {
             color: color_name,
             depth_timestamp_ms: frame.depth_timestamp_ms,
             color_timestamp_ms: frame.color_timestamp_ms,
+            up: frame.up,
         };
         let index = self.dir.join("frames.jsonl");
         writeln!(

@@ -41,6 +41,10 @@ pub struct RgbdFrame {
     pub depth_to_color: Extrinsics,
     /// Depth already aligned to colour.
     pub aligned: bool,
+    /// World-up in this frame's camera coordinates when the source knows it (a recording's
+    /// `up`: the arm's pose at capture, or an IMU); the pose stage's stem prior. None: the
+    /// config's (`pose.up`, or the base's +Z through `output.camera_to_base`).
+    pub up: Option<[f64; 3]>,
 }
 
 impl RgbdFrame {

@@ -224,6 +224,7 @@ impl Assembler {
             color_intrinsics,
             depth_to_color: self.info.depth_to_color,
             aligned: self.info.aligned,
+            up: None,
         };
         self.seq += 1;
         Ok(Some(frame))
