@@ -634,11 +634,16 @@ fn replay_poses(recording: &Path, extra: &[&str], out: &Path) -> Vec<serde_json:
 fn replay_takes_each_frames_up_from_the_recording_before_the_config() {
     let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");
     let tmp = tempfile::tempdir().unwrap();
-    let shipped = replay_poses(&sample, &[], &tmp.path().join("a.jsonl"));
+    // Budgets lifted: a pose cut short by a busy machine would differ between runs.
+    let budgets = "[budget]\npose_ms = 5000.0\nextract_ms = 5000.0\ntotal_ms = 60000.0\n";
+    let lifted = tmp.path().join("lifted.toml");
+    std::fs::write(&lifted, budgets).unwrap();
+    let lifted = ["--config", lifted.to_str().unwrap()];
+    let shipped = replay_poses(&sample, &lifted, &tmp.path().join("a.jsonl"));
     assert!(shipped.iter().filter(|p| !p.is_null()).count() > 30);
     // The sample's frames carry their up: a config's other up changes nothing.
     let config = tmp.path().join("sideways.toml");
-    std::fs::write(&config, "[pose]\nup = [1.0, 0.0, 0.0]\n").unwrap();
+    std::fs::write(&config, format!("{budgets}[pose]\nup = [1.0, 0.0, 0.0]\n")).unwrap();
     let sideways = replay_poses(
         &sample,
         &["--config", config.to_str().unwrap()],
@@ -662,7 +667,7 @@ fn replay_takes_each_frames_up_from_the_recording_before_the_config() {
         })
         .collect();
     std::fs::write(bare.join("frames.jsonl"), lines.join("\n") + "\n").unwrap();
-    let image_up = replay_poses(&bare, &[], &tmp.path().join("c.jsonl"));
+    let image_up = replay_poses(&bare, &lifted, &tmp.path().join("c.jsonl"));
     assert_eq!(image_up.len(), shipped.len());
     assert_ne!(image_up, shipped);
 }
