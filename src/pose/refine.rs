@@ -666,6 +666,20 @@ mod tests {
         Pose::from_axes(Vector3::from(origin), Vector3::from(z), Vector3::z()).unwrap()
     }
 
+    /// [`Refine::Junction`] of the paper's frame of `vertices`, without the up prior.
+    fn junction_of(cloud: &[Point], vertices: &[Point; 4]) -> Pose {
+        let paper = Pose::from_vertices(vertices).unwrap();
+        let mut bufs = RefineBuffers::default();
+        refine(
+            cloud,
+            vertices,
+            paper,
+            Refine::Junction,
+            [0.0; 3],
+            &mut bufs,
+        )
+    }
+
     #[test]
     fn stem_support_prefers_a_thin_stem_below_the_origin() {
         // A 1 mm-thick stem from y = 0 down to y = +15 mm (image down), and a 20 mm wide blade
@@ -705,17 +719,7 @@ mod tests {
         assert!(dist2(&snapped, &stem) < 0.002f32.powi(2), "{snapped:?}");
         assert_eq!(supported_near(&cloud, &stem, &mut order), stem);
 
-        let vertices = [v0, flying, bud, leaf];
-        let paper = Pose::from_vertices(&vertices).unwrap();
-        let mut bufs = RefineBuffers::default();
-        let p = refine(
-            &cloud,
-            &vertices,
-            paper,
-            Refine::Junction,
-            [0.0; 3],
-            &mut bufs,
-        );
+        let p = junction_of(&cloud, &[v0, flying, bud, leaf]);
         let tilt = p.z().dot(&Vector3::new(0.0, -1.0, 0.0)).acos().to_degrees();
         assert!(tilt < 3.0, "Z {tilt} degrees off the stem");
     }
@@ -733,25 +737,8 @@ mod tests {
             }
         }
         let vertices = [v0, stem, bud, leaf];
-        let paper = Pose::from_vertices(&vertices).unwrap();
-        let mut bufs = RefineBuffers::default();
-        let p = refine(
-            &cloud,
-            &vertices,
-            paper,
-            Refine::Junction,
-            [0.0; 3],
-            &mut bufs,
-        );
-        let (clean, _) = three_arms(3);
-        let p0 = refine(
-            &clean,
-            &vertices,
-            paper,
-            Refine::Junction,
-            [0.0; 3],
-            &mut bufs,
-        );
+        let p = junction_of(&cloud, &vertices);
+        let p0 = junction_of(&three_arms(3).0, &vertices);
         let moved = (p.origin - p0.origin).norm();
         assert!(moved < 0.001, "origin moved {:.1} mm", moved * 1e3);
         let off = (p.origin - vec3(&v0)).norm();
