@@ -176,6 +176,11 @@ pub struct DetectConfig {
     pub max_detections: usize,
     /// Class names when the model carries none (ultralytics exports carry them).
     pub class_names: Vec<String>,
+    /// Mirror test-time augmentation: the model also sees the frame mirrored and the two
+    /// views' boxes are fused (`confidence` then applies to the fused score). The mirrored
+    /// view runs on a second thread; under the live policy it is skipped for a frame when
+    /// another is already waiting.
+    pub mirror: bool,
 }
 
 impl Default for DetectConfig {
@@ -187,6 +192,7 @@ impl Default for DetectConfig {
             iou: d.iou,
             max_detections: d.max_detections,
             class_names: Vec::new(),
+            mirror: d.mirror,
         }
     }
 }
@@ -198,6 +204,7 @@ impl DetectConfig {
             confidence: self.confidence,
             iou: self.iou,
             max_detections: self.max_detections,
+            mirror: self.mirror,
         }
     }
 }

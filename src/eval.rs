@@ -876,8 +876,9 @@ impl crate::pipeline::Detect for TruthDetect {
     fn detect(
         &mut self,
         frame: &crate::source::RgbdFrame,
+        _hurry: bool,
         out: &mut crate::detect::Detections,
-    ) -> Result<(), String> {
+    ) -> Result<bool, String> {
         out.clear();
         for &(class_id, bbox) in self.boxes.get(&frame.seq).into_iter().flatten() {
             let d = crate::detect::Detection {
@@ -889,6 +890,6 @@ impl crate::pipeline::Detect for TruthDetect {
                 break;
             }
         }
-        Ok(())
+        Ok(false)
     }
 }

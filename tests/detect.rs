@@ -31,6 +31,7 @@ fn both_ultralytics_layouts_load_and_decode() {
         let mut out = Detections::new();
         let params = DecodeParams {
             confidence: 1e-4,
+            mirror: false,
             ..DecodeParams::default()
         };
         det.detect(&rgb, [w, h], &params, &mut out).unwrap();

@@ -19,8 +19,14 @@ fn detector(name: &str) -> Detector {
     Detector::new(model)
 }
 
-/// Recall at IoU 0.5 of the labelled buds of `samples/field`, and the detections made.
+/// Recall at IoU 0.5 of the labelled buds of `samples/field`, and the detections made,
+/// with the service's decoding.
 fn sample_recall(name: &str) -> (f64, usize, usize) {
+    sample_recall_with(name, &DecodeParams::default())
+}
+
+/// [`sample_recall`] with `params`.
+fn sample_recall_with(name: &str, params: &DecodeParams) -> (f64, usize, usize) {
     let mut d = detector(name);
     assert_eq!(d.model().names(), ["bl1"]);
     let truth = SceneTruth::load(&root().join("samples/field/gt.json")).unwrap();
@@ -29,8 +35,7 @@ fn sample_recall(name: &str) -> (f64, usize, usize) {
     for f in &truth.frames {
         let (w, h, rgb) =
             read_rgb_png(root().join(format!("samples/field/{:06}.color.png", f.seq))).unwrap();
-        d.detect(&rgb, [w, h], &DecodeParams::default(), &mut dets)
-            .unwrap();
+        d.detect(&rgb, [w, h], params, &mut dets).unwrap();
         detections += dets.len();
         for b in f.buds.iter().filter(|b| b.labelled(0.3)) {
             total += 1;
@@ -141,6 +146,58 @@ fn polygon_boxes(path: &Path, w: f32, h: f32) -> Vec<[f32; 4]> {
         .collect()
 }
 
+/// With the mirror on (the default), detection is symmetric: the mirrored frame gives the
+/// mirrored boxes, as the two views only swap. A box of the mirrored view left unmapped, or
+/// mapped with the wrong width, breaks it. And on the sample the fused boxes find no fewer
+/// buds than one view at ultralytics' threshold (counted as here, any box at IoU 0.5: 54 of
+/// 59 either way; `teabud eval-replay` matches one to one, 53 -> 54: models/yolov5n-cbg-sim.md,
+/// "Mirror TTA").
+#[test]
+fn the_mirror_is_symmetric_and_finds_more_of_the_sample() {
+    let mut d = detector(&default_model());
+    let (w, h, rgb) = read_rgb_png(root().join("samples/field/000001.color.png")).unwrap();
+    let mirrored: Vec<u8> = rgb
+        .chunks_exact(3 * w as usize)
+        .flat_map(|row| row.chunks_exact(3).rev().flatten().copied())
+        .collect();
+    let params = DecodeParams::default();
+    assert!(params.mirror);
+    let (mut a, mut b) = (Detections::new(), Detections::new());
+    d.detect(&rgb, [w, h], &params, &mut a).unwrap();
+    d.detect(&mirrored, [w, h], &params, &mut b).unwrap();
+    assert!(a.len() >= 10, "{} boxes", a.len());
+    let flip = |x: &[f32; 4]| [w as f32 - x[2], x[1], w as f32 - x[0], x[3]];
+    let iou = teabud::detect::decode::iou;
+    let paired = a
+        .iter()
+        .filter(|x| {
+            b.iter()
+                .any(|y| iou(&flip(&x.bbox), &y.bbox) > 0.98 && (x.score - y.score).abs() < 1e-3)
+        })
+        .count();
+    // Resampling rounds differently on the two sides, so a box on the threshold may differ.
+    assert!(
+        paired + 1 >= a.len() && a.len().abs_diff(b.len()) <= 1,
+        "{paired} of {} boxes mirrored ({} in the mirrored frame)",
+        a.len(),
+        b.len()
+    );
+    let (fused, total, detections) = sample_recall(&default_model());
+    let (single, ..) = sample_recall_with(
+        &default_model(),
+        &DecodeParams {
+            confidence: 0.25,
+            mirror: false,
+            ..params
+        },
+    );
+    assert!(
+        fused >= single,
+        "recall {fused:.3} with the mirror, {single:.3} without ({total} buds)"
+    );
+    assert!(detections <= 2 * total, "{detections} detections");
+}
+
 /// Least recall and precision (IoU 0.5, confidence 0.25) of the field model on every 4th
 /// validation photo: below what it measured (models/yolov5n-cbg-field.md), above chance.
 const RECALL_FLOOR: f64 = 0.08;
@@ -160,11 +217,16 @@ fn the_field_model_finds_shoots_in_real_photos_it_never_saw() {
     let list = std::fs::read_to_string(root().join("tests/fixtures/tea_shoot_val.txt")).unwrap();
     let (mut found, mut total, mut detections, mut hits) = (0, 0, 0, 0);
     let mut dets = Detections::new();
+    // One view at ultralytics' threshold, as the floors were measured.
+    let params = DecodeParams {
+        confidence: 0.25,
+        mirror: false,
+        ..DecodeParams::default()
+    };
     for name in list.lines().step_by(4) {
         let (w, h, rgb) =
             teabud::source::image::read_rgb_image(data.join("images").join(name)).unwrap();
-        d.detect(&rgb, [w, h], &DecodeParams::default(), &mut dets)
-            .unwrap();
+        d.detect(&rgb, [w, h], &params, &mut dets).unwrap();
         let label = data
             .join("labels")
             .join(Path::new(name).with_extension("txt"));

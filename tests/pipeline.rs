@@ -73,9 +73,14 @@ impl Detect for Slow {
         self.inner.names()
     }
 
-    fn detect(&mut self, frame: &RgbdFrame, out: &mut Detections) -> Result<(), String> {
+    fn detect(
+        &mut self,
+        frame: &RgbdFrame,
+        hurry: bool,
+        out: &mut Detections,
+    ) -> Result<bool, String> {
         std::thread::sleep(self.delay);
-        self.inner.detect(frame, out)
+        self.inner.detect(frame, hurry, out)
     }
 }
 
@@ -196,6 +201,74 @@ fn a_slow_detector_under_the_live_policy_drops_frames_and_keeps_latency_bounded(
         "latency max {} ms",
         s.stages.latency.max
     );
+}
+
+/// The true boxes, slowed down by `delay`, noting whether each frame came in a hurry.
+struct Noting {
+    inner: Slow,
+    hurried: Arc<Mutex<Vec<bool>>>,
+}
+
+impl Detect for Noting {
+    fn names(&self) -> &[String] {
+        self.inner.names()
+    }
+
+    fn detect(
+        &mut self,
+        frame: &RgbdFrame,
+        hurry: bool,
+        out: &mut Detections,
+    ) -> Result<bool, String> {
+        self.hurried.lock().unwrap().push(hurry);
+        self.inner.detect(frame, hurry, out)?;
+        Ok(hurry)
+    }
+}
+
+#[test]
+fn the_detector_is_hurried_only_when_live_and_behind_and_each_hurry_is_counted() {
+    // Frames every 5 ms, a detector taking 20 ms: live, a frame is nearly always waiting.
+    for (policy, step_ms) in [
+        (Policy::Live, 5.0),
+        (Policy::Lossless, 5.0),
+        (Policy::Live, 80.0),
+    ] {
+        let hurried = Arc::new(Mutex::new(Vec::new()));
+        let detect = Box::new(Noting {
+            inner: Slow {
+                inner: TruthDetect::new(&truth(), 0.3),
+                delay: Duration::from_millis(20),
+            },
+            hurried: Arc::clone(&hurried),
+        });
+        let options = RunOptions {
+            policy: Some(policy),
+            realtime: true,
+            ..Default::default()
+        };
+        let s = run(
+            Box::new(Frames::new(12, step_ms)),
+            detect,
+            &Config::default(),
+            &options,
+            vec![Box::new(Collect::default())],
+            &AtomicBool::new(false),
+        );
+        let flags = hurried.lock().unwrap();
+        let n = flags.iter().filter(|&&h| h).count() as u64;
+        assert_eq!(flags.len() as u64, s.processed, "{policy:?}");
+        assert_eq!(s.hurried, n, "{policy:?}");
+        match (policy, step_ms) {
+            (Policy::Live, 5.0) => assert!(n >= 3, "{n} of {} hurried", flags.len()),
+            // Lossless never hurries; live with time to spare (80 ms a frame, 20 ms to
+            // detect, a few ms of buds) has nothing waiting.
+            _ => assert!(
+                n <= u64::from(policy == Policy::Live),
+                "{policy:?} step {step_ms}: {n} hurried"
+            ),
+        }
+    }
 }
 
 #[test]

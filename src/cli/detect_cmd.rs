@@ -15,9 +15,14 @@ pub struct DetectCmd {
     model: PathBuf,
     /// The image: 8-bit RGB PNG, or JPEG.
     image: PathBuf,
-    /// Confidence threshold.
-    #[arg(long, default_value_t = DecodeParams::default().confidence)]
-    conf: f32,
+    /// Confidence threshold [default: 0.25, ultralytics' own; with --mirror the service's
+    /// 0.2, applied to the fused score].
+    #[arg(long)]
+    conf: Option<f32>,
+    /// Mirror test-time augmentation, as the service runs it (`[detect] mirror`). Off here by
+    /// default, so that the boxes are ultralytics' own for cross-checks.
+    #[arg(long)]
+    mirror: bool,
     /// IoU threshold of NMS.
     #[arg(long, default_value_t = DecodeParams::default().iou)]
     iou: f32,
@@ -45,9 +50,17 @@ pub struct DetectCmd {
     raw_input: Option<PathBuf>,
 }
 
+/// ultralytics' default confidence threshold (`conf_thres`), for a single view.
+const ULTRALYTICS_CONF: f32 = 0.25;
+
 impl DetectCmd {
     pub fn run(self) -> anyhow::Result<ExitCode> {
-        for (name, v) in [("--conf", self.conf), ("--iou", self.iou)] {
+        let conf = self.conf.unwrap_or(if self.mirror {
+            DecodeParams::default().confidence
+        } else {
+            ULTRALYTICS_CONF
+        });
+        for (name, v) in [("--conf", conf), ("--iou", self.iou)] {
             if !(0.0..=1.0).contains(&v) {
                 anyhow::bail!("{name} {v} must be in 0..1");
             }
@@ -64,9 +77,10 @@ impl DetectCmd {
         let (w, h, rgb) = read_rgb_image(&self.image)?;
         let mut detector = Detector::new(model);
         let params = DecodeParams {
-            confidence: self.conf,
+            confidence: conf,
             iou: self.iou,
-            ..DecodeParams::default()
+            max_detections: DecodeParams::default().max_detections,
+            mirror: self.mirror,
         };
         let mut dets = Detections::new();
         detector.detect(&rgb, [w, h], &params, &mut dets)?;

@@ -428,12 +428,20 @@ fn print_summary(s: &RunSummary) {
         )
     };
     eprintln!(
-        "frames: {} captured, {} processed, {} dropped{}; {} buds, {} poses ({} cut short by the budget); {:.1} frames/s over {:.1} s",
+        "frames: {} captured, {} processed, {} dropped{}{}; {} buds, {} poses ({} cut short by the budget); {:.1} frames/s over {:.1} s",
         s.captured,
         s.processed,
         s.dropped,
         if s.frame_errors > 0 {
             format!(" ({} failed)", s.frame_errors)
+        } else {
+            String::new()
+        },
+        if s.hurried > 0 {
+            format!(
+                ", {} detected without the mirror (a frame waiting)",
+                s.hurried
+            )
         } else {
             String::new()
         },

@@ -115,14 +115,21 @@ pub struct DecodeParams {
     pub iou: f32,
     /// Most detections kept (at most [`MAX_DETECTIONS`]).
     pub max_detections: usize,
+    /// Mirror test-time augmentation ([`super::tta`]): the network also sees its input
+    /// mirrored, and `confidence` applies to the fused score.
+    pub mirror: bool,
 }
 
 impl Default for DecodeParams {
+    /// The service's defaults: mirror on, with a confidence of 0.2 (ultralytics' own 0.25
+    /// for a single view). The mirror's fused scores at 0.2 gave the shipped detector the
+    /// precision of one view at 0.25, and more recall (`models/yolov5n-cbg-sim.md`).
     fn default() -> Self {
         Self {
-            confidence: 0.25,
+            confidence: 0.2,
             iou: 0.45,
             max_detections: MAX_DETECTIONS,
+            mirror: true,
         }
     }
 }
@@ -317,13 +324,17 @@ mod tests {
         ]);
         let mut d = Decoder::new();
         let mut dets = Detections::new();
-        d.decode(&out, &shape, &DecodeParams::default(), &mut dets);
+        let params = DecodeParams {
+            confidence: 0.25,
+            ..DecodeParams::default()
+        };
+        d.decode(&out, &shape, &params, &mut dets);
         let got: Vec<(u32, f32)> = dets.iter().map(|x| (x.class_id, x.score)).collect();
         assert_eq!(got, [(0, 0.9), (1, 0.7), (0, 0.3)]);
         assert_eq!(dets[0].bbox, [40.0, 40.0, 60.0, 60.0]);
         let few = DecodeParams {
             max_detections: 2,
-            ..DecodeParams::default()
+            ..params
         };
         d.decode(&out, &shape, &few, &mut dets);
         assert_eq!(dets.len(), 2);
@@ -343,7 +354,11 @@ mod tests {
             classes: 2,
         };
         let mut dets = Detections::new();
-        Decoder::new().decode(&out, &shape, &DecodeParams::default(), &mut dets);
+        let params = DecodeParams {
+            confidence: 0.25,
+            ..DecodeParams::default()
+        };
+        Decoder::new().decode(&out, &shape, &params, &mut dets);
         assert_eq!(dets.len(), 1);
         assert_eq!(dets[0].class_id, 1);
         assert!((dets[0].score - 0.45).abs() < 1e-6);

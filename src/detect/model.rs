@@ -41,7 +41,9 @@ pub enum ModelError {
 
 type Plan = Arc<TypedRunnableModel>;
 
-/// A YOLO model ready to run.
+/// A YOLO model ready to run. A clone shares the planned model (an `Arc`): cheap, and it
+/// runs on another thread while the original runs.
+#[derive(Clone)]
 pub struct Model {
     plan: Plan,
     input: [u32; 2],

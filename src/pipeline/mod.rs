@@ -44,21 +44,43 @@ use stats::{Histogram, Misses, RunSummary, Stages};
 pub trait Detect: Send {
     /// Class names, by class id.
     fn names(&self) -> &[String];
-    /// Detects the buds of `frame` into `out` (cleared first). An error fails the frame
+    /// Detects the buds of `frame` into `out` (cleared first). `hurry`: the pipeline is
+    /// behind (live policy: a frame waits for detection, or buds of an earlier frame wait
+    /// for a worker), so optional work (the mirrored view) is skipped.
+    /// Returns whether the frame was detected in a hurry. An error fails the frame
     /// (recorded in its output), not the run.
-    fn detect(&mut self, frame: &RgbdFrame, out: &mut Detections) -> Result<(), String>;
+    fn detect(
+        &mut self,
+        frame: &RgbdFrame,
+        hurry: bool,
+        out: &mut Detections,
+    ) -> Result<bool, String>;
 }
 
-/// The detector of a YOLO ONNX model.
+/// The detector of a YOLO ONNX model. With `mirror` on, the mirrored view runs on a thread
+/// of its own (a clone of the model) while this one runs the frame itself.
 pub struct ModelDetect {
     detector: Detector,
     params: DecodeParams,
+    mirror: Option<MirrorThread>,
 }
 
 impl ModelDetect {
-    /// Wraps a loaded detector with its decoding settings.
+    /// Wraps a loaded detector with its decoding settings; starts the mirrored view's
+    /// thread when `params.mirror` is on (if the thread cannot start, both views run here).
     pub fn new(detector: Detector, params: DecodeParams) -> Self {
-        Self { detector, params }
+        let mirror = if params.mirror {
+            MirrorThread::start(detector.model().clone())
+                .map_err(|e| warn!("the mirrored view runs on the detect thread: {e}"))
+                .ok()
+        } else {
+            None
+        };
+        Self {
+            detector,
+            params,
+            mirror,
+        }
     }
 }
 
@@ -67,14 +89,105 @@ impl Detect for ModelDetect {
         self.detector.model().names()
     }
 
-    fn detect(&mut self, frame: &RgbdFrame, out: &mut Detections) -> Result<(), String> {
+    fn detect(
+        &mut self,
+        frame: &RgbdFrame,
+        hurry: bool,
+        out: &mut Detections,
+    ) -> Result<bool, String> {
         let Some(c) = &frame.color else {
             out.clear();
             return Err("the frame has no colour image".into());
         };
-        self.detector
-            .detect(&c.rgb, [c.width, c.height], &self.params, out)
-            .map_err(|e| e.to_string())
+        let size = [c.width, c.height];
+        let err = |e: crate::detect::ModelError| e.to_string();
+        if !self.params.mirror || hurry {
+            let single = DecodeParams {
+                mirror: false,
+                ..self.params
+            };
+            self.detector
+                .detect(&c.rgb, size, &single, out)
+                .map_err(err)?;
+            return Ok(self.params.mirror);
+        }
+        let Some(mirror) = &mut self.mirror else {
+            self.detector
+                .detect(&c.rgb, size, &self.params, out)
+                .map_err(err)?;
+            return Ok(false);
+        };
+        self.detector.prepare(&c.rgb, size);
+        let (mut input, output) = mirror.buffers.take().unwrap_or_default();
+        self.detector.mirrored_input(&mut input);
+        let sent = mirror
+            .to
+            .as_ref()
+            .is_some_and(|to| to.send((input, output)).is_ok());
+        let own = self.detector.run();
+        let back = if sent { mirror.from.recv().ok() } else { None };
+        let Some((input, mut output, run)) = back else {
+            // The thread is gone (it panicked): this frame fails, later ones run both views
+            // on this thread.
+            out.clear();
+            self.mirror = None;
+            return Err("the mirrored view's thread stopped".into());
+        };
+        let result = own.and(run).map_err(err);
+        if result.is_ok() {
+            self.detector.finish(Some(&mut output), &self.params, out);
+        } else {
+            out.clear();
+        }
+        mirror.buffers = Some((input, output));
+        result.map(|()| false)
+    }
+}
+
+/// Input and output buffers of the mirrored view, passed to its thread and back.
+type MirrorBuffers = (Vec<f32>, Vec<f32>);
+/// The buffers back from the mirrored view's thread, with how its run went.
+type MirrorRun = (Vec<f32>, Vec<f32>, Result<(), crate::detect::ModelError>);
+
+/// The thread that runs the mirrored view: an input in, the model's raw output back, the
+/// buffers reused across frames.
+struct MirrorThread {
+    to: Option<Sender<MirrorBuffers>>,
+    from: Receiver<MirrorRun>,
+    buffers: Option<MirrorBuffers>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl MirrorThread {
+    fn start(model: crate::detect::Model) -> std::io::Result<Self> {
+        let (to, inputs) = bounded::<MirrorBuffers>(1);
+        let (outputs, from) = bounded(1);
+        let thread = std::thread::Builder::new()
+            .name("detect-mirror".into())
+            .spawn(move || {
+                for (input, mut output) in inputs {
+                    let run = model.run(&input, &mut output);
+                    if outputs.send((input, output, run)).is_err() {
+                        return;
+                    }
+                }
+            })?;
+        Ok(Self {
+            to: Some(to),
+            from,
+            buffers: None,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for MirrorThread {
+    fn drop(&mut self) {
+        // Closing the input channel ends the thread's loop.
+        self.to = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
@@ -179,12 +292,12 @@ pub fn run(
     let (sink_tx, sink_rx) = bounded::<ToSink>(1024);
     let names: Vec<String> = detect.names().to_vec();
 
-    let (source_end, tally) = std::thread::scope(|s| {
+    let (source_end, hurried, tally) = std::thread::scope(|s| {
         let drop_rx = frame_rx.clone();
         let source_thread =
             s.spawn(move || source_stage(source, frame_tx, drop_rx, policy, options, stop));
         let detect_sink = sink_tx.clone();
-        s.spawn(move || {
+        let detect_thread = s.spawn(move || {
             detect_stage(
                 detect,
                 frame_rx,
@@ -201,7 +314,12 @@ pub fn run(
         }
         drop((job_rx, sink_tx));
         let tally = sink_stage(sink_rx, sinks, &names, config, policy, stop);
-        (source_thread.join().expect("source thread"), tally)
+        let source_end = source_thread.join().expect("source thread");
+        (
+            source_end,
+            detect_thread.join().expect("detect thread"),
+            tally,
+        )
     });
     let (captured, dropped, source_error) = source_end;
     let wall_s = started.elapsed().as_secs_f64();
@@ -213,6 +331,7 @@ pub fn run(
         buds: tally.buds,
         poses: tally.poses,
         truncated: tally.truncated,
+        hurried,
         stages: Stages {
             queue: tally.queue.stat(),
             detect: tally.detect.stat(),
@@ -295,7 +414,7 @@ fn source_stage(
 }
 
 /// Aligns depth to colour when needed, detects, sends the frame's header to the sink and
-/// one job per bud to the workers.
+/// one job per bud to the workers. Returns the frames detected in a hurry.
 fn detect_stage(
     mut detect: Box<dyn Detect>,
     frames: Receiver<Captured>,
@@ -304,20 +423,29 @@ fn detect_stage(
     config: &Config,
     options: &RunOptions,
     policy: Policy,
-) {
+) -> u64 {
     let mut aligner = Aligner::new();
     let mut dets = Detections::new();
+    let mut hurried_frames = 0u64;
     let total = Duration::from_secs_f64(config.budget.total_ms / 1e3);
     let up = config.up();
     for Captured {
         index,
         mut frame,
         at,
-    } in frames
+    } in &frames
     {
         let _span = info_span!("detect", index, seq = frame.seq).entered();
         let t0 = Instant::now();
-        let mut error = detect.detect(&frame, &mut dets).err();
+        // Behind: a frame waits for detection, or buds of an earlier one wait for a worker.
+        let hurry = policy == Policy::Live && (!frames.is_empty() || !jobs.is_empty());
+        let mut error = match detect.detect(&frame, hurry, &mut dets) {
+            Ok(hurried) => {
+                hurried_frames += u64::from(hurried);
+                None
+            }
+            Err(e) => Some(e),
+        };
         if let Err(e) = frame.align_to_color(&mut aligner) {
             error.get_or_insert(format!("depth alignment: {e}"));
         }
@@ -353,7 +481,7 @@ fn detect_stage(
             buds: dets.len(),
         };
         if sink.send(ToSink::Header(Box::new(header))).is_err() {
-            return;
+            return hurried_frames;
         }
         let ctx = Arc::new(FrameCtx {
             index,
@@ -382,10 +510,11 @@ fn detect_stage(
                 det: *det,
             };
             if jobs.send(job).is_err() {
-                return;
+                return hurried_frames;
             }
         }
     }
+    hurried_frames
 }
 
 /// Extraction and pose of one bud at a time, buffers reused across buds.

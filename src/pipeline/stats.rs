@@ -151,6 +151,10 @@ pub struct RunSummary {
     pub poses: u64,
     /// Poses whose search was cut short by its budget.
     pub truncated: u64,
+    /// Frames detected without the mirrored view (`[detect] mirror`) because the pipeline
+    /// was behind: a frame waiting for detection, or buds waiting for a worker (live policy
+    /// only).
+    pub hurried: u64,
     /// Stage percentiles.
     pub stages: Stages,
     /// Deadline misses.
