@@ -62,10 +62,12 @@ impl FrameSource for Frames {
     }
 }
 
-/// The true boxes, slowed down by `delay` per frame.
+/// The true boxes, slowed down by `delay` per frame, noting whether each frame came in a
+/// hurry (and reporting it as detected in one).
 struct Slow {
     inner: TruthDetect,
     delay: Duration,
+    hurries: Arc<Mutex<Vec<bool>>>,
 }
 
 impl Detect for Slow {
@@ -79,8 +81,10 @@ impl Detect for Slow {
         hurry: bool,
         out: &mut Detections,
     ) -> Result<bool, String> {
+        self.hurries.lock().unwrap().push(hurry);
         std::thread::sleep(self.delay);
-        self.inner.detect(frame, hurry, out)
+        self.inner.detect(frame, hurry, out)?;
+        Ok(hurry)
     }
 }
 
@@ -102,6 +106,7 @@ fn slow(ms: u64) -> Box<dyn Detect> {
     Box::new(Slow {
         inner: TruthDetect::new(&truth(), 0.3),
         delay: Duration::from_millis(ms),
+        hurries: Arc::default(),
     })
 }
 
@@ -203,29 +208,6 @@ fn a_slow_detector_under_the_live_policy_drops_frames_and_keeps_latency_bounded(
     );
 }
 
-/// The true boxes, slowed down by `delay`, noting whether each frame came in a hurry.
-struct Noting {
-    inner: Slow,
-    hurried: Arc<Mutex<Vec<bool>>>,
-}
-
-impl Detect for Noting {
-    fn names(&self) -> &[String] {
-        self.inner.names()
-    }
-
-    fn detect(
-        &mut self,
-        frame: &RgbdFrame,
-        hurry: bool,
-        out: &mut Detections,
-    ) -> Result<bool, String> {
-        self.hurried.lock().unwrap().push(hurry);
-        self.inner.detect(frame, hurry, out)?;
-        Ok(hurry)
-    }
-}
-
 #[test]
 fn the_detector_is_hurried_only_when_live_and_behind_and_each_hurry_is_counted() {
     // Frames every 5 ms, a detector taking 20 ms: live, a frame is nearly always waiting.
@@ -235,12 +217,10 @@ fn the_detector_is_hurried_only_when_live_and_behind_and_each_hurry_is_counted()
         (Policy::Live, 80.0),
     ] {
         let hurried = Arc::new(Mutex::new(Vec::new()));
-        let detect = Box::new(Noting {
-            inner: Slow {
-                inner: TruthDetect::new(&truth(), 0.3),
-                delay: Duration::from_millis(20),
-            },
-            hurried: Arc::clone(&hurried),
+        let detect = Box::new(Slow {
+            inner: TruthDetect::new(&truth(), 0.3),
+            delay: Duration::from_millis(20),
+            hurries: Arc::clone(&hurried),
         });
         let options = RunOptions {
             policy: Some(policy),
