@@ -78,7 +78,7 @@ def main():
     pick = lambda q: samples[min(n - 1, int(q * n))][1] / 1024
     lat = s["stages"]["latency"]
     print(f"frames: {s['captured']} captured, {s['processed']} processed, {s['dropped']} dropped; "
-          f"{s['hurried']} without the mirror; "
+          f"{s.get('hurried', 0)} without the mirror; "
           f"{s['buds']} buds, {s['poses']} poses; {s['fps']:.1f} frames/s over {s['wall_s']:.1f} s")
     print(f"latency ms: p50 {lat['p50']:.1f}, p95 {lat['p95']:.1f}, p99 {lat['p99']:.1f}, max {lat['max']:.1f}")
     for k in ("detect", "extract", "pose"):
