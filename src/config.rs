@@ -178,8 +178,8 @@ pub struct DetectConfig {
     pub class_names: Vec<String>,
     /// Mirror test-time augmentation: the model also sees the frame mirrored and the two
     /// views' boxes are fused (`confidence` then applies to the fused score). The mirrored
-    /// view runs on a second thread; under the live policy it is skipped for a frame when
-    /// another is already waiting.
+    /// view runs on a second thread; under the live policy it is skipped for a frame while
+    /// the pipeline is behind (a frame waiting for detection, or buds for a worker).
     pub mirror: bool,
 }
 

@@ -69,6 +69,7 @@ impl Detector {
         params: &DecodeParams,
         out: &mut Detections,
     ) -> Result<(), ModelError> {
+        out.clear();
         self.prepare(rgb, size);
         self.run()?;
         if !params.mirror {
