@@ -202,22 +202,36 @@ impl Decoder {
         // Highest score first; ties keep the anchor order (a stable sort).
         self.candidates.sort_by(|a, b| b.score.total_cmp(&a.score));
         self.candidates.truncate(MAX_NMS);
-        self.suppressed.clear();
-        self.suppressed.resize(self.candidates.len(), false);
-        let keep = params.max_detections.min(MAX_DETECTIONS);
-        for i in 0..self.candidates.len() {
-            if out.len() == keep {
-                break;
-            }
-            if self.suppressed[i] {
-                continue;
-            }
-            let a = offset(&self.candidates[i]);
-            let _ = out.push(self.candidates[i]);
-            for j in i + 1..self.candidates.len() {
-                if !self.suppressed[j] && iou(&a, &offset(&self.candidates[j])) > params.iou {
-                    self.suppressed[j] = true;
-                }
+        nms(&self.candidates, &mut self.suppressed, params, out);
+    }
+}
+
+/// Greedy class-aware NMS of `candidates` (best first) into `out` (cleared first), with
+/// ultralytics' semantics: each class's boxes offset by the class, a box suppressed by a
+/// kept one when their IoU exceeds `params.iou`, at most `params.max_detections` kept.
+/// `suppressed` is a reused buffer.
+pub fn nms(
+    candidates: &[Detection],
+    suppressed: &mut Vec<bool>,
+    params: &DecodeParams,
+    out: &mut Detections,
+) {
+    out.clear();
+    suppressed.clear();
+    suppressed.resize(candidates.len(), false);
+    let keep = params.max_detections.min(MAX_DETECTIONS);
+    for i in 0..candidates.len() {
+        if out.len() == keep {
+            break;
+        }
+        if suppressed[i] {
+            continue;
+        }
+        let a = offset(&candidates[i]);
+        let _ = out.push(candidates[i]);
+        for j in i + 1..candidates.len() {
+            if !suppressed[j] && iou(&a, &offset(&candidates[j])) > params.iou {
+                suppressed[j] = true;
             }
         }
     }

@@ -12,7 +12,7 @@
 //!
 //! Pure: raw outputs in, boxes in letterbox pixels out; buffers reused across frames.
 
-use super::decode::{DecodeParams, Decoder, Detection, Detections, Layout, OutputShape, iou};
+use super::decode::{DecodeParams, Decoder, Detection, Detections, Layout, OutputShape, iou, nms};
 
 /// IoU above which a box of one view and a box of the other are the same bud (weighted box
 /// fusion's default).
@@ -68,7 +68,7 @@ impl Fuser {
 
     /// Decodes both views (`mirrored` already mapped back by [`unmirror_output`]) at half the
     /// confidence threshold, fuses them and keeps the fused boxes above the threshold, with
-    /// the same class-aware NMS as [`Decoder::decode`], into `out` (cleared first).
+    /// the class-aware NMS of [`Decoder::decode`] ([`nms`]), into `out` (cleared first).
     pub fn fuse(
         &mut self,
         decoder: &mut Decoder,
@@ -86,29 +86,10 @@ impl Fuser {
         decoder.decode(own, shape, &loose, &mut self.own);
         decoder.decode(mirrored, shape, &loose, &mut self.mirrored);
         fuse_views(&self.own, &self.mirrored, &mut self.taken, &mut self.fused);
-        out.clear();
         self.fused.retain(|d| d.score > params.confidence);
         // Highest first; ties keep the own view's order (a stable sort).
         self.fused.sort_by(|a, b| b.score.total_cmp(&a.score));
-        self.suppressed.clear();
-        self.suppressed.resize(self.fused.len(), false);
-        let keep = params.max_detections.min(out.capacity());
-        for i in 0..self.fused.len() {
-            if out.len() == keep {
-                break;
-            }
-            if self.suppressed[i] {
-                continue;
-            }
-            let a = self.fused[i];
-            let _ = out.push(a);
-            for j in i + 1..self.fused.len() {
-                let b = &self.fused[j];
-                if b.class_id == a.class_id && iou(&a.bbox, &b.bbox) > params.iou {
-                    self.suppressed[j] = true;
-                }
-            }
-        }
+        nms(&self.fused, &mut self.suppressed, params, out);
     }
 }
 
