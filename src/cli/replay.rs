@@ -439,7 +439,7 @@ fn print_summary(s: &RunSummary) {
         },
         if s.hurried > 0 {
             format!(
-                ", {} detected without the mirror (a frame waiting)",
+                ", {} detected without the mirror (the pipeline was behind)",
                 s.hurried
             )
         } else {
