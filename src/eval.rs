@@ -598,6 +598,20 @@ pub struct ReplayScore {
     /// and box, to find them in `teabud replay --annotate` pictures and `--save-clouds`
     /// PLYs of the same recording).
     pub wrong_poses: Option<Vec<WrongPose>>,
+    /// Which detection matched which true bud (counted ones only), in scoring order.
+    #[serde(skip)]
+    pub pairs: Vec<MatchedBud>,
+}
+
+/// A detection matched to a counted true bud.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MatchedBud {
+    /// The frame's `seq`.
+    pub seq: u64,
+    /// Index of the detection in the frame's detections.
+    pub detection: usize,
+    /// Index of the true bud in the frame's truth.
+    pub truth: usize,
 }
 
 /// One matched bud without a correct pose.
@@ -765,6 +779,7 @@ pub fn score_replay(
     // The breakdown of wrong poses, when the detections carry their clouds.
     let breakdown = frames.iter().any(|(_, d)| d.iter().any(|x| x.3.is_some()));
     let mut wrong_poses = breakdown.then(Vec::new);
+    let mut pairs = Vec::new();
     for (seq, dets) in frames {
         let Some(t) = by_seq.get(seq) else { continue };
         scored += 1;
@@ -788,6 +803,11 @@ pub fn score_replay(
                     }
                     detections += 1;
                     matched += 1;
+                    pairs.push(MatchedBud {
+                        seq: *seq,
+                        detection: i,
+                        truth: j,
+                    });
                     let mut dev = None;
                     if let (Some(p), Some(tp)) = (pose, Pose::from_vertices(&t.buds[j].vertices)) {
                         poses += 1;
@@ -835,6 +855,7 @@ pub fn score_replay(
         z_deg_median: percentile(&z, 0.5),
         misses: wrong_poses.as_deref().map(|w| MissCounts::of(correct, w)),
         wrong_poses,
+        pairs,
     }
 }
 

@@ -612,6 +612,72 @@ fn eval_replay_breakdown_accounts_for_every_matched_bud() {
     assert_eq!(no_stem, m["no_stem"].as_u64().unwrap());
 }
 
+#[test]
+fn eval_replay_saves_the_matched_clouds_so_eval_pose_gives_the_same_poses() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Budgets lifted: both commands must fit every pose to the end.
+    let lifted = tmp.path().join("lifted.toml");
+    std::fs::write(
+        &lifted,
+        "[budget]\npose_ms = 5000.0\nextract_ms = 5000.0\ntotal_ms = 60000.0\n",
+    )
+    .unwrap();
+    let dir = tmp.path().join("matched");
+    let v = eval_sample_with_true_boxes(&[
+        "--config",
+        lifted.to_str().unwrap(),
+        "--save-matched",
+        dir.to_str().unwrap(),
+    ]);
+    let gt: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("gt.json")).unwrap()).unwrap();
+    let clouds = gt["clouds"].as_array().unwrap();
+    // Every matched bud with a pose, each with its truth and its frame's up.
+    assert_eq!(clouds.len() as u64, v["score"]["poses"].as_u64().unwrap());
+    assert!(
+        clouds
+            .iter()
+            .all(|c| c["up"].is_array() && c["v0"].is_array())
+    );
+    // The pose stage on the saved clouds, with each frame's up, is the replay's pose stage:
+    // the same share of correct poses, cloud by cloud in the per-cloud file.
+    let per_cloud = tmp.path().join("pc.jsonl");
+    let o = teabud(&[
+        "eval-pose",
+        dir.to_str().unwrap(),
+        "--up-from-gt",
+        "--budget-ms",
+        "5000",
+        "--methods",
+        "opvsm",
+        "--json",
+        "--per-cloud",
+        per_cloud.to_str().unwrap(),
+    ]);
+    let e = json(&o);
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&per_cloud)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), clouds.len());
+    let correct = lines.iter().filter(|l| l["correct"] == true).count();
+    let matched = v["score"]["matched"].as_u64().unwrap() as f64;
+    let replay_correct = v["pose_correct_rate"].as_f64().unwrap() * matched;
+    assert_eq!(correct, replay_correct.round() as usize);
+    let pct = e[0]["correct_pct"].as_f64().unwrap();
+    assert!((pct - 100.0 * correct as f64 / clouds.len() as f64).abs() < 1e-9);
+    for (l, c) in lines.iter().zip(clouds) {
+        assert_eq!(l["file"], c["file"]);
+        assert_eq!(l["method"], "opvsm");
+        let (z, o) = (
+            l["z_deg"].as_f64().unwrap(),
+            l["origin_mm"].as_f64().unwrap(),
+        );
+        assert_eq!(l["correct"] == true, z <= 15.0 && o <= 5.0, "{l}");
+    }
+}
+
 /// The poses (origin and rotation) of a replay's JSON Lines, frame by frame.
 fn replay_poses(recording: &Path, extra: &[&str], out: &Path) -> Vec<serde_json::Value> {
     let target = format!("jsonl:{}", out.display());

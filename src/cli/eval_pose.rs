@@ -31,6 +31,11 @@ pub struct EvalPoseCmd {
     /// of `--up`.
     #[arg(long = "up-from-gt")]
     up_from_gt: bool,
+    /// Also write one JSON line per method and cloud to this file: the cloud's file, its Z
+    /// and origin errors, whether it is correct, and what the estimate reported about its
+    /// stem (for studying which clouds a change wins or loses).
+    #[arg(long = "per-cloud", value_name = "OUT.jsonl")]
+    per_cloud: Option<PathBuf>,
     #[command(flatten)]
     pose: PoseArgs,
 }
@@ -91,19 +96,45 @@ impl EvalPoseCmd {
         }
         let mut est = PoseEstimator::new();
         let mut summaries: Vec<Summary> = Vec::new();
+        let mut lines = String::new();
         for name in &self.methods {
             let params = variant(name, &self.pose)?;
-            let trials: Vec<Trial> = clouds
-                .iter()
-                .map(|(pts, truth, up)| {
-                    let params = PoseParams {
-                        up: up.unwrap_or(params.up),
-                        ..params
-                    };
-                    Trial::of(&est.estimate(&pts.points, &params), truth)
-                })
-                .collect();
+            let mut trials: Vec<Trial> = Vec::with_capacity(clouds.len());
+            for ((pts, truth, up), c) in clouds.iter().zip(&gt.clouds) {
+                let params = PoseParams {
+                    up: up.unwrap_or(params.up),
+                    ..params
+                };
+                let result = est.estimate(&pts.points, &params);
+                let trial = Trial::of(&result, truth);
+                if self.per_cloud.is_some() {
+                    let d = trial.deviation;
+                    let e = result.as_ref().ok();
+                    lines.push_str(&serde_json::to_string(&serde_json::json!({
+                        "method": name,
+                        "file": c.file,
+                        "correct": d.is_some_and(|d| d.correct()),
+                        "z_deg": d.map(|d| d.z_deg),
+                        "origin_mm": d.map(|d| d.origin_m * 1e3),
+                        "stem_support": e.and_then(|e| e.stem_support),
+                        "stem_hidden": e.map(|e| e.stem_hidden),
+                        "trimmed": e.map(|e| e.trimmed),
+                        "origin": e.map(|e| [e.pose.origin.x, e.pose.origin.y, e.pose.origin.z]),
+                        "vertices": e.map(|e| e.vertices.to_vec()),
+                        "z": e.map(|e| {
+                            let z = e.pose.z();
+                            [z.x, z.y, z.z]
+                        }),
+                        "error": result.as_ref().err().map(|e| e.to_string()),
+                    }))?);
+                    lines.push('\n');
+                }
+                trials.push(trial);
+            }
             summaries.push(summarise(name, &trials));
+        }
+        if let Some(p) = &self.per_cloud {
+            std::fs::write(p, lines).with_context(|| format!("writing {}", p.display()))?;
         }
         if self.json {
             println!("{}", serde_json::to_string_pretty(&summaries)?);

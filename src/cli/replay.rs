@@ -10,7 +10,7 @@ use clap::{Args, ValueEnum};
 use teabud::cloud::ply::{self, WriteFormat};
 use teabud::config::{Config, DEFAULT_TOML, Policy};
 use teabud::detect::{Detector, Model};
-use teabud::eval::{SceneTruth, TruthDetect, score_replay};
+use teabud::eval::{GroundTruth, GtCloud, MatchedBud, SceneTruth, TruthDetect, score_replay};
 use teabud::pipeline::stats::{RunSummary, Stat};
 use teabud::pipeline::{Detect, ModelDetect, RunOptions};
 use teabud::sink::{FrameOutput, OutputSpec, Sink, SinkError};
@@ -100,6 +100,12 @@ pub struct EvalReplayCmd {
     /// shoot (another object, no stem, foreign points, Z or origin off); JSON key `misses`.
     #[arg(long)]
     breakdown: bool,
+    /// Write each matched bud's cloud, as extracted from the frame (`fSEQ_budID.ply`), and its
+    /// truth and world-up (`gt.json`) to this directory: the format of `teabud synth clouds`,
+    /// so `teabud eval-pose DIR --up-from-gt` studies the pose stage on the detector's cuts.
+    /// Matched buds whose pose failed have no cloud kept and are left out.
+    #[arg(long = "save-matched")]
+    save_matched: Option<PathBuf>,
     /// Print the scores as JSON.
     #[arg(long)]
     json: bool,
@@ -319,7 +325,7 @@ impl EvalReplayCmd {
             policy: Some(Policy::Lossless),
             up_by_seq: truth.frames.iter().map(|f| (f.seq, f.up)).collect(),
             max_frames: self.args.max_frames,
-            keep_clouds: self.breakdown,
+            keep_clouds: self.breakdown || self.save_matched.is_some(),
             ..Default::default()
         };
         let stop = stop_on_signals()?;
@@ -347,6 +353,10 @@ impl EvalReplayCmd {
             })
             .collect();
         let score = score_replay(&truth, &scored, self.min_visible);
+        if let Some(dir) = &self.save_matched {
+            let n = save_matched(dir, &truth, &frames, &score.pairs)?;
+            eprintln!("{n} matched clouds and their truth: {}", dir.display());
+        }
         if self.json {
             println!(
                 "{}",
@@ -381,6 +391,52 @@ impl EvalReplayCmd {
         }
         Ok(ExitCode::SUCCESS)
     }
+}
+
+/// Writes the matched buds' extracted clouds and their truth as `teabud eval-pose` reads
+/// them; returns how many.
+fn save_matched(
+    dir: &Path,
+    truth: &SceneTruth,
+    frames: &[FrameOutput],
+    pairs: &[MatchedBud],
+) -> anyhow::Result<usize> {
+    create_dir(dir)?;
+    let by_seq: std::collections::HashMap<u64, &FrameOutput> =
+        frames.iter().map(|f| (f.record.seq, f)).collect();
+    let truth_by_seq: std::collections::HashMap<u64, _> =
+        truth.frames.iter().map(|f| (f.seq, f)).collect();
+    let mut gt = GroundTruth {
+        units: "m".into(),
+        clouds: Vec::new(),
+    };
+    for m in pairs {
+        let (Some(f), Some(t)) = (by_seq.get(&m.seq), truth_by_seq.get(&m.seq)) else {
+            continue;
+        };
+        let Some(Some(cloud)) = f.clouds.get(m.detection) else {
+            continue;
+        };
+        let file = format!("f{:06}_bud{:02}.ply", m.seq, f.record.buds[m.detection].id);
+        let path = dir.join(&file);
+        ply::write(&path, &cloud.extracted, None, WriteFormat::BinaryLe)
+            .with_context(|| format!("writing {}", path.display()))?;
+        let [v0, v1, v2, v3] = t.buds[m.truth].vertices;
+        gt.clouds.push(GtCloud {
+            file,
+            v0,
+            v1,
+            v2,
+            v3,
+            noise_mm: None,
+            distance_m: None,
+            up: Some(t.up),
+        });
+    }
+    let path = dir.join("gt.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&gt)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(gt.clouds.len())
 }
 
 impl ConfigCmd {

@@ -583,6 +583,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
                             kept = Some(BudCloud {
                                 points: estimator.used_cloud().to_vec(),
                                 vertices: e.vertices.to_vec(),
+                                extracted: cloud.clone(),
                             });
                         }
                     }

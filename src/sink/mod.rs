@@ -137,6 +137,9 @@ pub struct BudCloud {
     pub points: Vec<Point>,
     /// Vertices v0..vn.
     pub vertices: Vec<Point>,
+    /// The cloud as extracted, before the pose stage's own filters (denoising, the voxel
+    /// grid, a trim): what the pose estimator was given.
+    pub extracted: Vec<Point>,
 }
 
 /// A sink that cannot write.
