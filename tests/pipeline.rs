@@ -214,8 +214,13 @@ fn the_detector_is_hurried_only_when_live_and_behind_and_each_hurry_is_counted()
     for (policy, step_ms) in [
         (Policy::Live, 5.0),
         (Policy::Lossless, 5.0),
-        (Policy::Live, 80.0),
+        (Policy::Live, 200.0),
     ] {
+        // Each bud's pose cut at 2 ms, so that with 200 ms between frames the buds of a frame
+        // are done long before the next, even on a loaded machine (with the full pose budget
+        // the 18 buds of a frame took more than 80 ms there on the test profile's build).
+        let mut config = Config::default();
+        config.budget.pose_ms = 2.0;
         let hurried = Arc::new(Mutex::new(Vec::new()));
         let detect = Box::new(Slow {
             inner: TruthDetect::new(&truth(), 0.3),
@@ -230,7 +235,7 @@ fn the_detector_is_hurried_only_when_live_and_behind_and_each_hurry_is_counted()
         let s = run(
             Box::new(Frames::new(12, step_ms)),
             detect,
-            &Config::default(),
+            &config,
             &options,
             vec![Box::new(Collect::default())],
             &AtomicBool::new(false),
@@ -241,7 +246,7 @@ fn the_detector_is_hurried_only_when_live_and_behind_and_each_hurry_is_counted()
         assert_eq!(s.hurried, n, "{policy:?}");
         match (policy, step_ms) {
             (Policy::Live, 5.0) => assert!(n >= 3, "{n} of {} hurried", flags.len()),
-            // Lossless never hurries; live with time to spare (80 ms a frame, 20 ms to
+            // Lossless never hurries; live with time to spare (200 ms a frame, 20 ms to
             // detect, a few ms of buds) has nothing waiting.
             _ => assert!(
                 n <= u64::from(policy == Policy::Live),
