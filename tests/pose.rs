@@ -398,7 +398,7 @@ fn rendered_cut(json: &str) -> (RenderedCut, teabud::pose::Pose, PoseParams) {
 
 /// A cut cloud from a rendered frame that holds a piece of something else
 /// (`tests/fixtures/pose/two_trims.json`, see its `what`): the first trim leaves part of the
-/// piece, the second cuts it off and the pose comes out right.
+/// piece, the second cuts it off, and the pose is right.
 #[test]
 fn a_second_trim_round_cuts_what_the_first_left() {
     let (f, truth, params) = rendered_cut(include_str!("fixtures/pose/two_trims.json"));
@@ -419,10 +419,17 @@ fn a_second_trim_round_cuts_what_the_first_left() {
     let mut kept = Vec::new();
     teabud::pose::trim_far(&f.points, &first.vertices, params.trim, &mut kept);
     let once = e.estimate(&kept, &untrimmed).unwrap();
-    assert!(
-        !right(&first) && !right(&once),
-        "one round leaves the pose wrong"
-    );
+    // Before the reported bifurcation left out the points far beside the stem (stop 28,
+    // refine::reported_junction), the first fit and one round were wrong on this cut (the
+    // piece beside the stem set the bifurcation); now all three are right, and the second
+    // round still runs and keeps the pose right.
+    for (what, e) in [("no trim", &first), ("one round", &once)] {
+        assert!(
+            right(e),
+            "{what}: {:?}",
+            Deviation::between(&e.pose, &truth)
+        );
+    }
     assert!(
         est.trimmed > f.points.len() - kept.len(),
         "the second round drops more: {} after {}",

@@ -770,6 +770,19 @@ impl PoseEstimator {
                     est.pose = pose;
                     est.vertices = vertices.into_iter().collect();
                     est.stem_hidden = true;
+                } else if params.refine == refine::Refine::Junction
+                    && let Some(paper) = Pose::from_vertices(&est.vertices)
+                {
+                    // The reported bifurcation leaves out the points far beside the stem
+                    // (refine::reported_junction); the same stem line otherwise.
+                    let pose = refine::reported_junction(
+                        cloud,
+                        &est.vertices,
+                        paper,
+                        params.viewpoint,
+                        &mut self.refine,
+                    );
+                    est.pose = refine::onto_axis(pose, params.viewpoint, params.stem_axis_depth);
                 }
                 est.stem_support = Some(refine::stem_core_contrast(cloud, &est.pose));
             }

@@ -76,7 +76,16 @@ pub fn refine(
 ) -> Pose {
     match mode {
         Refine::Off => return paper,
-        Refine::Junction => return junction(cloud, vertices, paper, Vector3::from(eye), bufs),
+        Refine::Junction => {
+            return junction(
+                cloud,
+                vertices,
+                paper,
+                Vector3::from(eye),
+                f64::INFINITY,
+                bufs,
+            );
+        }
         _ => {}
     }
     let n = vertices.len() - 1;
@@ -330,19 +339,60 @@ fn densest_ray(
     best.1
 }
 
-/// [`Refine::Junction`]: a robust stem line, then the bifurcation on it.
+/// The reported pose's bifurcation counts only the off-stem points within this of the stem
+/// line (laterally): the bud and the leaf leave the stem at the bifurcation, at most about
+/// 70 degrees off it, so a point far beside the stem and low is not theirs but a piece of
+/// another shoot or an older leaf beside it (in the sample's clouds whose origin was 6-10 mm
+/// too low, the lowest off-stem points lay 10-24 mm from the stem line, more than 6 mm from
+/// the true shoot). Chosen on the set 700-705 from 6, 8, 10, 12 and 15 mm; docs/pose.md step 7.
+pub const REPORTED_JUNCTION_REACH_M: f64 = 0.015;
+
+/// [`Refine::Junction`] for the pose an estimate reports: the same stem line and bifurcation,
+/// the bifurcation marked only by off-stem points within [`REPORTED_JUNCTION_REACH_M`] of the
+/// stem line. (The hypotheses are compared with the plain refinement: applied to every one,
+/// the reach also changes their stem support, and with it which hypothesis wins, for the
+/// worse as often as for the better.)
+pub fn reported_junction(
+    cloud: &[Point],
+    vertices: &[Point],
+    paper: Pose,
+    eye: [f64; 3],
+    bufs: &mut RefineBuffers,
+) -> Pose {
+    junction(
+        cloud,
+        vertices,
+        paper,
+        Vector3::from(eye),
+        REPORTED_JUNCTION_REACH_M,
+        bufs,
+    )
+}
+
+/// [`Refine::Junction`]: a robust stem line, then the bifurcation on it, marked by the
+/// off-stem points within `reach` of the line.
 fn junction(
     cloud: &[Point],
     vertices: &[Point],
     paper: Pose,
     eye: Vector3<f64>,
+    reach: f64,
     bufs: &mut RefineBuffers,
 ) -> Pose {
     let end = vec3(&supported_near(cloud, &vertices[1], &mut bufs.heights));
     // The stem's direction from its end first: v0 may sit off the stem, and a line started
     // towards it would follow it. Both passes start from it.
     let start = densest_ray(cloud, end, paper.z(), bufs).unwrap_or(paper.z());
-    let (origin, dir) = junction_pass(cloud, vec3(&vertices[0]), end, start, paper.z(), eye, bufs);
+    let (origin, dir) = junction_pass(
+        cloud,
+        vec3(&vertices[0]),
+        end,
+        start,
+        paper.z(),
+        eye,
+        reach,
+        bufs,
+    );
     // Again, with the stem's points taken only below the junction just found: the searched
     // v0 often lies above the junction, and the first pass's stem line then takes in the
     // bases of the bud and the leaf, which lie in front of the thin stem and tilt its top
@@ -356,6 +406,7 @@ fn junction(
         start,
         paper.z(),
         eye,
+        reach,
         bufs,
     );
     Pose::from_axes(origin, dir, paper.x()).unwrap_or(paper)
@@ -363,7 +414,9 @@ fn junction(
 
 /// One pass of [`junction`]: the stem line from `end` along `start` (fitted to the points
 /// below `v0`, less [`BELOW_V0_M`], never tilting more than [`MAX_TILT_DEG`] from `like`)
-/// and the bifurcation on it. Returns the origin and the direction.
+/// and the bifurcation on it, marked by the off-stem points within `reach` of the line.
+/// Returns the origin and the direction.
+#[allow(clippy::too_many_arguments)]
 fn junction_pass(
     cloud: &[Point],
     v0: Vector3<f64>,
@@ -371,6 +424,7 @@ fn junction_pass(
     start: Vector3<f64>,
     like: Vector3<f64>,
     eye: Vector3<f64>,
+    reach: f64,
     bufs: &mut RefineBuffers,
 ) -> (Vector3<f64>, Vector3<f64>) {
     let mut base = end;
@@ -414,7 +468,13 @@ fn junction_pass(
     let count = heights.len();
     // A stray point (a flying pixel, a speck of noise) must not mark the bifurcation: only
     // points with neighbours count. Checked lazily, for the lowest points only.
-    let supported = |i: u32| supported(cloud, &cloud[i as usize]);
+    // Points beyond `reach` still count for the rank (the quantile is of all off-stem
+    // points, as without a reach), but cannot mark the bifurcation.
+    let within = |i: u32| {
+        let w = vec3(&cloud[i as usize]) - base;
+        lateral(w - dir * w.dot(&dir)) < reach
+    };
+    let supported = |i: u32| within(i) && supported(cloud, &cloud[i as usize]);
     let origin = if count >= MIN_STEM_POINTS {
         let rank = ((count as f64 * JUNCTION_QUANTILE) as usize)
             .min(63)
@@ -743,6 +803,37 @@ mod tests {
         assert!(moved < 0.001, "origin moved {:.1} mm", moved * 1e3);
         let off = (p.origin - vec3(&v0)).norm();
         assert!(off < 0.005, "origin {:.1} mm off", off * 1e3);
+    }
+
+    #[test]
+    fn the_reported_junction_leaves_out_a_piece_far_beside_the_stem() {
+        // A 6 x 8 mm patch (an older leaf) 16-22 mm beside the stem, from 6 mm below v0 to
+        // 2 mm above it: no gap along the stem between it and the bud's and leaf's points, so
+        // only its distance from the stem line tells it apart. The plain refinement puts the
+        // origin below the junction; the reported one as if the patch were not there.
+        let (mut cloud, [v0, stem, bud, leaf]) = three_arms(3);
+        for i in 0..12 {
+            for k in 0..9 {
+                cloud.push([0.016 + k as f32 * 0.0007, -0.002 + i as f32 * 0.0007, 0.3]);
+            }
+        }
+        let vertices = [v0, stem, bud, leaf];
+        let paper = Pose::from_vertices(&vertices).unwrap();
+        let mut bufs = RefineBuffers::default();
+        let reported = |c: &[Point], bufs: &mut RefineBuffers| {
+            reported_junction(c, &vertices, paper, [0.0; 3], bufs)
+        };
+        let p = reported(&cloud, &mut bufs);
+        let p0 = reported(&three_arms(3).0, &mut bufs);
+        let moved = (p.origin - p0.origin).norm();
+        assert!(moved < 0.001, "origin moved {:.1} mm", moved * 1e3);
+        assert!((p.origin - vec3(&v0)).norm() < 0.005);
+        // Without the patch the reach changes nothing here.
+        let plain0 = junction_of(&three_arms(3).0, &vertices);
+        assert!((plain0.origin - p0.origin).norm() < 1e-9);
+        let plain = junction_of(&cloud, &vertices);
+        let low = (plain.origin - p0.origin).dot(&p0.z());
+        assert!(low < -0.003, "the plain refinement: {:.1} mm", low * 1e3);
     }
 
     #[test]
