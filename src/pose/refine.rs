@@ -344,14 +344,14 @@ fn densest_ray(
 /// 70 degrees off it, so a point far beside the stem and low is not theirs but a piece of
 /// another shoot or an older leaf beside it (in the sample's clouds whose origin was 6-10 mm
 /// too low, the lowest off-stem points lay 10-24 mm from the stem line, more than 6 mm from
-/// the true shoot). Chosen on the set 700-705 from 6, 8, 10, 12 and 15 mm; docs/pose.md step 7.
+/// the true shoot). Chosen on the set 700-705 from 8, 10, 12 and 15 mm; docs/pose.md step 7b.
 pub const REPORTED_JUNCTION_REACH_M: f64 = 0.015;
 
 /// [`Refine::Junction`] for the pose an estimate reports: the same stem line and bifurcation,
 /// the bifurcation marked only by off-stem points within [`REPORTED_JUNCTION_REACH_M`] of the
 /// stem line. (The hypotheses are compared with the plain refinement: applied to every one,
-/// the reach also changes their stem support, and with it which hypothesis wins, for the
-/// worse as often as for the better.)
+/// the reach also changes their stem support and so which one wins; that was no better on
+/// the fresh sets and moved clean clouds, docs/pose.md step 7b.)
 pub fn reported_junction(
     cloud: &[Point],
     vertices: &[Point],
