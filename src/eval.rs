@@ -478,6 +478,7 @@ pub fn scene_check(
         size: (cam.width, cam.height),
         depth_unit_m: scene.depth_unit_m,
         elevation_deg: crate::source::synth::scene::ELEVATION_DEG,
+        ..CloudSynthParams::default()
     };
     // One generator cloud per rendered bud, at that bud's distance.
     let generated: Vec<Trial> = distances

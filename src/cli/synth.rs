@@ -397,6 +397,12 @@ pub struct CloudsCmd {
     /// Depth noise, mm (one sigma at 0.35 m; grows with distance squared).
     #[arg(long, default_value_t = 1.0)]
     noise: f64,
+    /// Least tilt of a shoot's growth axis from world-up, degrees.
+    #[arg(long = "tilt-min-deg", default_value_t = CloudSynthParams::default().tilt_deg.0)]
+    tilt_min_deg: f64,
+    /// Most tilt of a shoot's growth axis from world-up, degrees (uniform between the two).
+    #[arg(long = "tilt-max-deg", default_value_t = CloudSynthParams::default().tilt_deg.1)]
+    tilt_max_deg: f64,
 }
 
 impl SynthCmd {
@@ -413,10 +419,24 @@ impl SynthCmd {
 impl CloudsCmd {
     fn run(self) -> anyhow::Result<ExitCode> {
         super::check_noise(self.noise)?;
+        let tilt = (self.tilt_min_deg, self.tilt_max_deg);
+        if !(tilt.0.is_finite()
+            && tilt.1.is_finite()
+            && 0.0 <= tilt.0
+            && tilt.0 <= tilt.1
+            && tilt.1 <= 90.0)
+        {
+            anyhow::bail!(
+                "--tilt-min-deg {} and --tilt-max-deg {}: need 0 <= min <= max <= 90",
+                tilt.0,
+                tilt.1
+            );
+        }
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating {}", self.out.display()))?;
         let params = CloudSynthParams {
             noise_mm: self.noise,
+            tilt_deg: tilt,
             ..Default::default()
         };
         let mut gt = GroundTruth {

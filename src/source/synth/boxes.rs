@@ -100,7 +100,7 @@ pub fn box_scene(seed: u64, index: u64, params: &BoxSceneParams) -> Option<BoxSc
 
     let shoot = Shoot::random(&mut rng);
     let dist = rng.random_range(params.distance_m.0..params.distance_m.1);
-    let view = View::random(&mut rng, dist, (0.0, 60.0));
+    let view = View::random(&mut rng, dist, (0.0, 60.0), (0.0, 25.0));
     let spacing_mm = 0.4 * (dist - 0.05).max(0.05) / f64::from(cam.fx) * 1e3;
     let mut samples = Vec::new();
     shoot.sample(spacing_mm, &mut samples);

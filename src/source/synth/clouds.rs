@@ -40,6 +40,9 @@ pub struct CloudSynthParams {
     pub depth_unit_m: f64,
     /// Lowest and highest camera elevation above the horizon, degrees.
     pub elevation_deg: (f64, f64),
+    /// Least and most tilt of the shoot's growth axis from world-up, degrees (drawn
+    /// uniformly).
+    pub tilt_deg: (f64, f64),
 }
 
 impl Default for CloudSynthParams {
@@ -51,6 +54,7 @@ impl Default for CloudSynthParams {
             size: (1280, 720),
             depth_unit_m: 0.001,
             elevation_deg: (0.0, 60.0),
+            tilt_deg: (0.0, 25.0),
         }
     }
 }
@@ -81,7 +85,7 @@ pub fn generate(rng: &mut impl Rng, params: &CloudSynthParams) -> SynthCloud {
     let shoot = Shoot::random(rng);
     let dist = rng.random_range(params.distance_m.0..params.distance_m.1);
 
-    let view = View::random(rng, dist, params.elevation_deg);
+    let view = View::random(rng, dist, params.elevation_deg, params.tilt_deg);
     let to_cam = |local_mm: &Vector3<f64>| view.to_cam(local_mm);
 
     let (fx, w, h) = (params.focal_px, params.size.0 as i64, params.size.1 as i64);
@@ -165,9 +169,15 @@ pub(super) struct View {
 }
 
 impl View {
-    /// A random shoot orientation (spun about its axis, tilted up to 25 degrees) and a camera
-    /// `dist` metres away, `elevation_deg` above the horizon, aimed within 4 % of `dist` of it.
-    pub(super) fn random(rng: &mut impl Rng, dist: f64, elevation_deg: (f64, f64)) -> Self {
+    /// A random shoot orientation (spun about its axis, tilted from up by `tilt_deg`) and a
+    /// camera `dist` metres away, `elevation_deg` above the horizon, aimed within 4 % of
+    /// `dist` of it.
+    pub(super) fn random(
+        rng: &mut impl Rng,
+        dist: f64,
+        elevation_deg: (f64, f64),
+        tilt_deg: (f64, f64),
+    ) -> Self {
         // Shoot frame -> world (z up): spin about the growth axis, then tilt it.
         let spin = Rotation3::from_axis_angle(
             &Vector3::z_axis(),
@@ -179,8 +189,12 @@ impl View {
             tilt_axis_angle.sin(),
             0.0,
         ));
-        let tilt =
-            Rotation3::from_axis_angle(&tilt_axis, rng.random_range(0.0..25f64).to_radians());
+        let tilt = if tilt_deg.1 > tilt_deg.0 {
+            rng.random_range(tilt_deg.0..tilt_deg.1)
+        } else {
+            tilt_deg.0
+        };
+        let tilt = Rotation3::from_axis_angle(&tilt_axis, tilt.to_radians());
         let to_world = tilt * spin;
         // World -> camera: looking north, pitched down by the elevation.
         let elev: f64 = rng
@@ -296,5 +310,26 @@ mod tests {
         let median = sizes[sizes.len() / 2];
         assert!((1000..=10_000).contains(&median), "median {median}");
         assert_ne!(generate_one(7, 0, &p), generate_one(8, 0, &p));
+    }
+
+    #[test]
+    fn the_shoot_tilts_from_up_within_the_range_asked() {
+        for (lo, hi) in [(0.0, 25.0), (25.0, 45.0), (40.0, 40.0)] {
+            let p = CloudSynthParams {
+                tilt_deg: (lo, hi),
+                ..Default::default()
+            };
+            for i in 0..20 {
+                let c = generate_one(11, i, &p);
+                let [v0, v1, ..] = c.vertices;
+                let z = Vector3::new(v0[0] - v1[0], v0[1] - v1[1], v0[2] - v1[2]).cast::<f64>();
+                let tilt = z.normalize().dot(&Vector3::from(c.up)).acos().to_degrees();
+                // The stem runs straight down the shoot's growth axis (f32 vertices).
+                assert!(
+                    tilt > lo - 0.05 && tilt < hi + 0.05,
+                    "tilt {tilt:.1} for {lo}..{hi}"
+                );
+            }
+        }
     }
 }
