@@ -246,6 +246,9 @@ pub struct PoseConfig {
     /// A cloud that shows no stem gets its pose from the bud and the leaf (`stem_hidden` in
     /// the output); false leaves the search's guess.
     pub hidden_stem: bool,
+    /// How far the reported Z leans towards `up`, as a share of the angle between them
+    /// (0: not at all); not for a hidden stem's pose.
+    pub up_prior: f64,
 }
 
 impl Default for PoseConfig {
@@ -269,6 +272,7 @@ impl Default for PoseConfig {
             denoise_threshold_mm: 1.5,
             stem_axis_depth_mm: 1.1,
             hidden_stem: p.hidden_stem,
+            up_prior: p.up_prior,
         }
     }
 }
@@ -297,6 +301,7 @@ impl PoseConfig {
             up: self.up,
             stem_axis_depth: self.stem_axis_depth_mm / 1e3,
             hidden_stem: self.hidden_stem,
+            up_prior: self.up_prior,
             ..PoseParams::default()
         }
     }

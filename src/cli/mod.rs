@@ -134,6 +134,10 @@ pub struct PoseArgs {
     /// the bud and the leaf, `stem_hidden`).
     #[arg(long = "no-hidden-stem")]
     no_hidden_stem: bool,
+    /// Lean the reported Z this share of the way towards `--up` (0: not at all); not for a
+    /// hidden stem's pose.
+    #[arg(long = "up-prior", default_value_t = PoseParams::default().up_prior)]
+    up_prior: f64,
 }
 
 impl PoseArgs {
@@ -167,6 +171,7 @@ impl PoseArgs {
             viewpoint: self.viewpoint.map(|c| c as f64),
             stem_axis_depth: self.stem_axis_depth_mm / 1e3,
             hidden_stem: !self.no_hidden_stem,
+            up_prior: self.up_prior,
         };
         p.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(p)

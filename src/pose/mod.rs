@@ -111,6 +111,13 @@ pub struct PoseParams {
     /// guess. Measured with `teabud eval-scene` (511 buds cut with the true boxes): 82.8 ->
     /// 84.9 % correct, the generator's clouds (all with their stem) 88.5 -> 88.6 %.
     pub hidden_stem: bool,
+    /// How far the reported Z leans towards `up`, as a share of the angle between them
+    /// (0: not at all; [`refine::lean_towards_up`]). A prior that a BL1 shoot grows near
+    /// world-up: a short or partly hidden stem gives a noisy line, and its errors mostly tilt
+    /// Z away from up. It costs a shoot tilted by t degrees `up_prior * t` degrees of Z error
+    /// when its stem is measured exactly. Not applied to a hidden stem's pose, which is built
+    /// from the bud and the leaf, nor without the junction refinement (the paper's frame).
+    pub up_prior: f64,
     /// The camera centre in the cloud's frame (the origin for clouds in the camera frame):
     /// the refinement discounts depth noise along the rays from it. A cloud moved into
     /// another frame must bring its viewpoint along.
@@ -137,6 +144,7 @@ impl Default for PoseParams {
             viewpoint: [0.0; 3],
             stem_axis_depth: 0.0011,
             hidden_stem: true,
+            up_prior: 0.2,
         }
     }
 }
@@ -313,6 +321,9 @@ impl PoseParams {
                 "stem_axis_depth = {} (must be >= 0)",
                 self.stem_axis_depth
             ));
+        }
+        if !(self.up_prior.is_finite() && (0.0..=1.0).contains(&self.up_prior)) {
+            bad.push(format!("up_prior = {} (must be in 0..=1)", self.up_prior));
         }
         if !(self.trim.is_finite() && self.trim >= 0.0) {
             bad.push(format!("trim = {} m (must be >= 0)", self.trim));
@@ -782,7 +793,8 @@ impl PoseEstimator {
                         params.viewpoint,
                         &mut self.refine,
                     );
-                    est.pose = refine::onto_axis(pose, params.viewpoint, params.stem_axis_depth);
+                    let pose = refine::onto_axis(pose, params.viewpoint, params.stem_axis_depth);
+                    est.pose = refine::lean_towards_up(pose, params.up, params.up_prior);
                 }
                 est.stem_support = Some(refine::stem_core_contrast(cloud, &est.pose));
             }

@@ -669,6 +669,23 @@ pub fn hidden_stem(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> Option<(Pose, 
     Some((hidden, [p(v0), p(stub), p(v0 + bud_tip), p(v0 + leaf_tip)]))
 }
 
+/// Leans the pose's Z `share` of the way towards `up` along the great circle between them,
+/// keeping the origin and the bud-leaf plane (X is the old X made orthogonal to the new Z).
+/// Unchanged when `up` is zero, `share` is 0, or Z points straight down (no single way to
+/// lean). See [`super::PoseParams::up_prior`].
+pub fn lean_towards_up(pose: Pose, up: [f64; 3], share: f64) -> Pose {
+    let Some(up) = Unit::try_new(Vector3::from(up), 1e-9) else {
+        return pose;
+    };
+    if share <= 0.0 {
+        return pose;
+    }
+    Unit::try_new(pose.z(), 1e-9)
+        .and_then(|z| z.try_slerp(&up, share, 1e-9))
+        .and_then(|z| Pose::from_axes(pose.origin, z.into_inner(), pose.x()))
+        .unwrap_or(pose)
+}
+
 /// Moves the origin `depth` metres away from the camera at `eye`, across Z: from the line
 /// through the stem's visible surface to its axis, where the true bifurcation lies.
 pub fn onto_axis(pose: Pose, eye: [f64; 3], depth: f64) -> Pose {
@@ -859,5 +876,30 @@ mod tests {
         assert!(d.dot(&p.origin) > 0.0, "away from the camera");
         assert_eq!(q.rotation, p.rotation);
         assert_eq!(onto_axis(p, [0.0; 3], 0.0), p);
+    }
+
+    #[test]
+    fn lean_towards_up_tilts_z_by_its_share_of_the_angle_and_keeps_the_rest() {
+        let up = [0.0, -1.0, 0.0];
+        // Z 30 degrees from up, in the image plane.
+        let t = 30f64.to_radians();
+        let p = pose([0.01, 0.02, 0.3], [t.sin(), -t.cos(), 0.0]);
+        let q = lean_towards_up(p, up, 0.2);
+        let from_up = q.z().dot(&Vector3::from(up)).acos().to_degrees();
+        assert!((from_up - 24.0).abs() < 1e-9, "{from_up}");
+        // In the plane of Z and up, origin kept, still a proper rotation with X orthogonal.
+        assert!(q.z().z.abs() < 1e-12);
+        assert_eq!(q.origin, p.origin);
+        assert!((q.rotation.matrix().determinant() - 1.0).abs() < 1e-9);
+        assert!(q.x().dot(&q.z()).abs() < 1e-12);
+        assert!(q.x().dot(&p.x()) > 0.99, "the bud-leaf plane kept");
+        // No share, no up, or Z straight down: unchanged.
+        assert_eq!(lean_towards_up(p, up, 0.0), p);
+        assert_eq!(lean_towards_up(p, [0.0; 3], 0.2), p);
+        let down = pose([0.0, 0.0, 0.3], [0.0, 1.0, 0.0]);
+        assert_eq!(lean_towards_up(down, up, 0.2), down);
+        // All the way: Z is up.
+        let full = lean_towards_up(p, up, 1.0);
+        assert!((full.z() - Vector3::from(up)).norm() < 1e-9);
     }
 }
