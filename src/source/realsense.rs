@@ -589,10 +589,18 @@ fn take_error(err: *mut sys::rs2_error) -> Option<String> {
 }
 
 /// A `.bag` or `.db3` recording played by librealsense itself (its rosbag readers and, when
-/// asked, its align block), frame by frame and not in real time: every frameset is
-/// delivered. The second path beside the native [`crate::source::bag::BagSource`] and
-/// [`crate::source::db3::Db3Source`], to check one against the other and to read what the
-/// native readers do not.
+/// asked, its align block), not in real time. The second path beside the native
+/// [`crate::source::bag::BagSource`] and [`crate::source::db3::Db3Source`], to check one
+/// against the other and to read what the native readers do not.
+///
+/// Not lossless: librealsense's pipeline keeps only the latest frameset, and its syncer
+/// pairs the streams its own way. On the test fixtures a 2-frame bag plays 1 frameset, a
+/// 3-frame db3 1 to 4 (`tests/librealsense.rs` compares each frame it does play with the
+/// native reader's). Now and then a short recording plays out before the first read (in 7
+/// of 250 runs of that test binary, one of its playbacks did): `open` then plays it again,
+/// up to [`PLAYBACK_OPEN_TRIES`] times (0 of 200 runs failed since). (A lossless variant, the pipeline's frame
+/// callback with a waiting hand-off, hung in librealsense 2.56's non-real-time playback after
+/// 2 frames of the db3.) For every frame of a recording use the native readers.
 pub struct PlaybackSource {
     path: PathBuf,
     context: NonNull<sys::rs2_context>,
@@ -607,15 +615,35 @@ pub struct PlaybackSource {
 // is used by one thread at a time.
 unsafe impl Send for PlaybackSource {}
 
+/// How often [`PlaybackSource::open`] plays a recording that gave no frameset with both
+/// depth and colour.
+pub const PLAYBACK_OPEN_TRIES: u32 = 3;
+
 /// How long playback may go without a frameset before it counts as stalled.
 const PLAYBACK_STALL: Duration = Duration::from_secs(10);
 
 impl PlaybackSource {
     /// Opens `path` with librealsense (`rs2_config_enable_device_from_file`, no repeat), plays
     /// it not in real time, and reads the first frameset for the stream description; `align`
-    /// aligns the depth to colour with librealsense's align block.
+    /// aligns the depth to colour with librealsense's align block. A recording that plays
+    /// no frameset with both depth and colour is played again, up to
+    /// [`PLAYBACK_OPEN_TRIES`] times in all, before that is an error.
     pub fn open(path: impl AsRef<Path>, align: bool) -> Result<Self, SourceError> {
-        let path = path.as_ref().to_path_buf();
+        let path = path.as_ref();
+        let mut tries = 1;
+        loop {
+            match Self::open_once(path, align) {
+                Err(SourceError::Missing { .. }) if tries < PLAYBACK_OPEN_TRIES => {
+                    tracing::warn!(recording = %path.display(), tries, "librealsense played no frameset with both depth and colour; playing it again");
+                    tries += 1;
+                }
+                r => return r,
+            }
+        }
+    }
+
+    fn open_once(path: &Path, align: bool) -> Result<Self, SourceError> {
+        let path = path.to_path_buf();
         if let Err(source) = std::fs::metadata(&path) {
             return Err(SourceError::Io { path, source });
         }
