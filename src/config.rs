@@ -246,8 +246,9 @@ pub struct PoseConfig {
     /// A cloud that shows no stem gets its pose from the bud and the leaf (`stem_hidden` in
     /// the output); false leaves the search's guess.
     pub hidden_stem: bool,
-    /// How far the reported Z leans towards `up`, as a share of the angle between them
-    /// (0: not at all); not for a hidden stem's pose.
+    /// How far the reported Z leans towards a measured up (`output.camera_to_base`, or the
+    /// frame's own), as a share of the angle between them (0: not at all); `up` above is a
+    /// guess and is not leant towards; not for a hidden stem's pose.
     pub up_prior: f64,
 }
 

@@ -425,7 +425,11 @@ pub fn scene_check(
                 }
                 let truth =
                     Pose::from_vertices(&b.vertices).expect("generator gives a proper shoot");
-                let params = crate::pose::PoseParams { up: f.up, ..*pose };
+                let params = crate::pose::PoseParams {
+                    up: f.up,
+                    up_measured: true,
+                    ..*pose
+                };
                 let own: Vec<Point> = (0..f.depth.len())
                     .filter(|&k| f.owner[k] == b.id && f.depth[k] > 0)
                     .map(|k| {
@@ -491,7 +495,11 @@ pub fn scene_check(
             };
             let c = generate_one(seed ^ 0xC10D, i as u64, &at);
             let truth = Pose::from_vertices(&c.vertices).expect("generator gives a proper shoot");
-            let params = crate::pose::PoseParams { up: c.up, ..*pose };
+            let params = crate::pose::PoseParams {
+                up: c.up,
+                up_measured: true,
+                ..*pose
+            };
             Trial::of(&est.estimate(&c.points, &params), &truth)
         })
         .collect();

@@ -103,6 +103,7 @@ impl EvalPoseCmd {
             for ((pts, truth, up), c) in clouds.iter().zip(&gt.clouds) {
                 let params = PoseParams {
                     up: up.unwrap_or(params.up),
+                    up_measured: params.up_measured || up.is_some(),
                     ..params
                 };
                 let result = est.estimate(&pts.points, &params);

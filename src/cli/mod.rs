@@ -112,9 +112,10 @@ pub struct PoseArgs {
     #[arg(long = "picking-mm", default_value_t = 5.0)]
     picking_mm: f64,
     /// World-up in the camera frame "x,y,z" (prior for telling the stem from the bud);
-    /// "0,0,0" for none.
-    #[arg(long, default_value = "0,-1,0", value_parser = parse_vec3)]
-    up: [f32; 3],
+    /// "0,0,0" for none. Given, it counts as measured (`--up-prior` leans towards it); left
+    /// out, image-up "0,-1,0" is a guess and Z is not leant.
+    #[arg(long, value_parser = parse_vec3)]
+    up: Option<[f32; 3]>,
     /// Depth denoising (a median along the rays, radius in mm) of clouds noisier than
     /// `--denoise-threshold-mm`; 0 turns it off.
     #[arg(long = "denoise-mm", default_value_t = 1.5)]
@@ -134,8 +135,8 @@ pub struct PoseArgs {
     /// the bud and the leaf, `stem_hidden`).
     #[arg(long = "no-hidden-stem")]
     no_hidden_stem: bool,
-    /// Lean the reported Z this share of the way towards `--up` (0: not at all); not for a
-    /// hidden stem's pose.
+    /// Lean the reported Z this share of the way towards a measured up (`--up` given, or the
+    /// truth's; 0: not at all); not for a hidden stem's pose.
     #[arg(long = "up-prior", default_value_t = PoseParams::default().up_prior)]
     up_prior: f64,
 }
@@ -167,7 +168,8 @@ impl PoseArgs {
             init: self.init,
             refine: self.refine,
             picking_distance: self.picking_mm / 1e3,
-            up: self.up.map(|c| c as f64),
+            up: self.up.unwrap_or([0.0, -1.0, 0.0]).map(|c| c as f64),
+            up_measured: self.up.is_some(),
             viewpoint: self.viewpoint.map(|c| c as f64),
             stem_axis_depth: self.stem_axis_depth_mm / 1e3,
             hidden_stem: !self.no_hidden_stem,

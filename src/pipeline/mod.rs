@@ -226,6 +226,9 @@ struct FrameCtx {
     color: Option<Arc<ColorImage>>,
     camera: Intrinsics,
     up: [f64; 3],
+    /// Whether `up` is measured (the frame's own, the truth's, or the hand-eye transform's)
+    /// rather than `[pose] up`, a guess: only a measured up is leant towards.
+    up_measured: bool,
     deadline: Instant,
 }
 
@@ -483,18 +486,15 @@ fn detect_stage(
         if sink.send(ToSink::Header(Box::new(header))).is_err() {
             return hurried_frames;
         }
+        let frame_up = options.up_by_seq.get(&frame.seq).copied().or(frame.up);
         let ctx = Arc::new(FrameCtx {
             index,
             depth: frame.depth,
             depth_scale: frame.depth_scale,
             color: frame.color,
             camera,
-            up: options
-                .up_by_seq
-                .get(&frame.seq)
-                .copied()
-                .or(frame.up)
-                .unwrap_or(up),
+            up: frame_up.unwrap_or(up),
+            up_measured: frame_up.is_some() || config.output.camera_to_base.is_some(),
             // Live: the budget runs from capture. Lossless: from the start of detection, as
             // the wait before it is the replay reading ahead, not the camera's latency (so a
             // replay's poses do not depend on how far ahead it read).
@@ -566,6 +566,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
                 let budget = pose_budget.min(left).max(Duration::from_millis(1));
                 let params = crate::pose::PoseParams {
                     up: ctx.up,
+                    up_measured: ctx.up_measured,
                     ..config.pose.params(budget)
                 };
                 match estimator.estimate(&cloud, &params) {

@@ -115,9 +115,15 @@ pub struct PoseParams {
     /// (0: not at all; [`refine::lean_towards_up`]). A prior that a BL1 shoot grows near
     /// world-up: a short or partly hidden stem gives a noisy line, and its errors mostly tilt
     /// Z away from up. It costs a shoot tilted by t degrees `up_prior * t` degrees of Z error
-    /// when its stem is measured exactly. Not applied to a hidden stem's pose, which is built
-    /// from the bud and the leaf, nor without the junction refinement (the paper's frame).
+    /// when its stem is measured exactly. Applied only with [`Self::up_measured`], and not
+    /// to a hidden stem's pose (built from the bud and the leaf) nor without the junction
+    /// refinement (the paper's frame).
     pub up_prior: f64,
+    /// Whether `up` is measured (the hand-eye calibration, a recording's or the truth's up)
+    /// rather than a guess such as image-up. Only a measured up is leant towards: with
+    /// image-up on a camera pitched 0-60 degrees, the lean cost the generator's clouds 1.0
+    /// and 1.4 points of correct poses (docs/pose.md step 7c).
+    pub up_measured: bool,
     /// The camera centre in the cloud's frame (the origin for clouds in the camera frame):
     /// the refinement discounts depth noise along the rays from it. A cloud moved into
     /// another frame must bring its viewpoint along.
@@ -145,6 +151,7 @@ impl Default for PoseParams {
             stem_axis_depth: 0.0011,
             hidden_stem: true,
             up_prior: 0.2,
+            up_measured: false,
         }
     }
 }
@@ -794,7 +801,11 @@ impl PoseEstimator {
                         &mut self.refine,
                     );
                     let pose = refine::onto_axis(pose, params.viewpoint, params.stem_axis_depth);
-                    est.pose = refine::lean_towards_up(pose, params.up, params.up_prior);
+                    est.pose = if params.up_measured {
+                        refine::lean_towards_up(pose, params.up, params.up_prior)
+                    } else {
+                        pose
+                    };
                 }
                 est.stem_support = Some(refine::stem_core_contrast(cloud, &est.pose));
             }
@@ -838,6 +849,40 @@ mod tests {
             "{:?}",
             pose.z()
         );
+    }
+
+    #[test]
+    fn z_leans_towards_a_measured_up_only() {
+        // The shoot's stem runs along image-up; world-up is 20 degrees off it, in the image
+        // plane. The lean turns the reported Z 0.2 of the way towards up when up is
+        // measured, and leaves it alone when it is a guess.
+        let (cloud, _) = refine::three_arms(3);
+        let t = 20f64.to_radians();
+        let up = [t.sin(), -t.cos(), 0.0];
+        let mut e = PoseEstimator::new();
+        let mut z_of = |up_measured: bool, up_prior: f64| {
+            let params = PoseParams {
+                up,
+                up_measured,
+                up_prior,
+                budget: Duration::from_secs(1),
+                ..PoseParams::default()
+            };
+            e.estimate(&cloud, &params).unwrap().pose.z()
+        };
+        let plain = z_of(true, 0.0);
+        assert_eq!(z_of(false, 0.2), plain, "a guessed up is not leant towards");
+        let leant = z_of(true, 0.2);
+        let up = Vector3::from(up);
+        let angle = |a: Vector3<f64>, b: Vector3<f64>| a.dot(&b).clamp(-1.0, 1.0).acos();
+        let (before, after) = (angle(plain, up), angle(leant, up));
+        assert!(
+            (after - 0.8 * before).abs() < 1e-6,
+            "{} -> {} degrees from up",
+            before.to_degrees(),
+            after.to_degrees()
+        );
+        assert!(before.to_degrees() > 10.0, "{}", before.to_degrees());
     }
 
     #[test]
