@@ -391,3 +391,66 @@ fn sigterm_mid_run_loses_no_pose_already_computed() {
         .sum();
     assert_eq!(s["poses"].as_u64().unwrap(), poses);
 }
+
+/// The Z of every pose of the sample's first two frames (true boxes, lossless, budgets no
+/// search reaches), with `up_prior`, the frames' own up or none, and a hand-eye transform
+/// whose base +Z is the sample's up, or none.
+fn pose_zs(up_prior: f64, frame_up: bool, hand_eye: bool) -> Vec<[f64; 3]> {
+    let mut config = Config::default();
+    config.pose.up_prior = up_prior;
+    config.budget.pose_ms = 5000.0;
+    config.budget.total_ms = 60000.0;
+    let mut src = Frames::new(2, 33.0);
+    let up = src.frames[0]
+        .up
+        .expect("the sample's frames carry their up");
+    if !frame_up {
+        for f in &mut src.frames {
+            f.up = None;
+        }
+    }
+    if hand_eye {
+        // Rows x, y, z of camera-to-base; z is the up, x any unit vector across it.
+        let z = nalgebra::Vector3::from(up).normalize();
+        let x = nalgebra::Vector3::x().cross(&z).normalize();
+        let y = z.cross(&x);
+        config.output.camera_to_base = Some(teabud::config::Transform {
+            rotation: [x.into(), y.into(), z.into()],
+            translation: [0.0; 3],
+        });
+    }
+    let out = Collect::default();
+    let options = RunOptions {
+        policy: Some(Policy::Lossless),
+        ..Default::default()
+    };
+    run(
+        Box::new(src),
+        slow(0),
+        &config,
+        &options,
+        vec![Box::new(out.clone())],
+        &AtomicBool::new(false),
+    );
+    let frames = out.0.lock().unwrap();
+    frames
+        .iter()
+        .flat_map(|f| f.camera_poses.iter().flatten().map(|p| p.z().into()))
+        .collect()
+}
+
+#[test]
+fn z_leans_towards_up_only_when_up_is_measured() {
+    let leans = |frame_up, hand_eye| {
+        let (with, without) = (
+            pose_zs(0.2, frame_up, hand_eye),
+            pose_zs(0.0, frame_up, hand_eye),
+        );
+        assert_eq!(with.len(), without.len());
+        assert!(with.len() > 10, "{} poses", with.len());
+        with != without
+    };
+    assert!(leans(true, false), "the frames' own up is measured");
+    assert!(leans(false, true), "so is the hand-eye transform's");
+    assert!(!leans(false, false), "[pose] up alone is a guess");
+}
