@@ -569,12 +569,15 @@ impl Config {
     /// World-up in the camera frame for the stem prior: the base's +Z when the hand-eye
     /// transform is set, else `pose.up`.
     pub fn up(&self) -> [f64; 3] {
-        match &self.output.camera_to_base {
-            // The base's Z axis in camera coordinates is the third row of R (R maps camera
-            // to base, so R^T e_z).
-            Some(t) => t.rotation[2],
-            None => self.pose.up,
-        }
+        self.measured_up().unwrap_or(self.pose.up)
+    }
+
+    /// World-up in the camera frame as the hand-eye transform measures it (the base's +Z);
+    /// None without one (`pose.up` is a guess).
+    pub fn measured_up(&self) -> Option<[f64; 3]> {
+        // The base's Z axis in camera coordinates is the third row of R (R maps camera to
+        // base, so R^T e_z).
+        self.output.camera_to_base.as_ref().map(|t| t.rotation[2])
     }
 }
 

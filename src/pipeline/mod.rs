@@ -431,7 +431,7 @@ fn detect_stage(
     let mut dets = Detections::new();
     let mut hurried_frames = 0u64;
     let total = Duration::from_secs_f64(config.budget.total_ms / 1e3);
-    let up = config.up();
+    let measured_up = config.measured_up();
     for Captured {
         index,
         mut frame,
@@ -486,15 +486,21 @@ fn detect_stage(
         if sink.send(ToSink::Header(Box::new(header))).is_err() {
             return hurried_frames;
         }
-        let frame_up = options.up_by_seq.get(&frame.seq).copied().or(frame.up);
+        // The truth's or the frame's own up first, then the hand-eye transform's.
+        let measured = options
+            .up_by_seq
+            .get(&frame.seq)
+            .copied()
+            .or(frame.up)
+            .or(measured_up);
         let ctx = Arc::new(FrameCtx {
             index,
             depth: frame.depth,
             depth_scale: frame.depth_scale,
             color: frame.color,
             camera,
-            up: frame_up.unwrap_or(up),
-            up_measured: frame_up.is_some() || config.output.camera_to_base.is_some(),
+            up: measured.unwrap_or(config.pose.up),
+            up_measured: measured.is_some(),
             // Live: the budget runs from capture. Lossless: from the start of detection, as
             // the wait before it is the replay reading ahead, not the camera's latency (so a
             // replay's poses do not depend on how far ahead it read).
