@@ -168,7 +168,9 @@ impl PoseArgs {
             init: self.init,
             refine: self.refine,
             picking_distance: self.picking_mm / 1e3,
-            up: self.up.unwrap_or([0.0, -1.0, 0.0]).map(|c| c as f64),
+            up: self
+                .up
+                .map_or(PoseParams::default().up, |u| u.map(|c| c as f64)),
             up_measured: self.up.is_some(),
             viewpoint: self.viewpoint.map(|c| c as f64),
             stem_axis_depth: self.stem_axis_depth_mm / 1e3,
