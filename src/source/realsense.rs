@@ -598,9 +598,10 @@ fn take_error(err: *mut sys::rs2_error) -> Option<String> {
 /// 3-frame db3 1 to 4 (`tests/librealsense.rs` compares each frame it does play with the
 /// native reader's). Now and then a short recording plays out before the first read (in 7
 /// of 250 runs of that test binary, one of its playbacks did): `open` then plays it again,
-/// up to [`PLAYBACK_OPEN_TRIES`] times (0 of 200 runs failed since). (A lossless variant, the pipeline's frame
-/// callback with a waiting hand-off, hung in librealsense 2.56's non-real-time playback after
-/// 2 frames of the db3.) For every frame of a recording use the native readers.
+/// up to [`PLAYBACK_OPEN_TRIES`] times (0 of 200 runs failed since). (A lossless variant,
+/// the pipeline's frame callback with a waiting hand-off, hung in librealsense 2.56's
+/// non-real-time playback after 2 frames of the db3.) For every frame of a recording use the
+/// native readers.
 pub struct PlaybackSource {
     path: PathBuf,
     context: NonNull<sys::rs2_context>,

@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use super::clouds::{View, measure};
+use super::clouds::{CloudSynthParams, View, measure};
 use super::shoot::{Part, Shoot};
 use crate::cloud::Point;
 use crate::cloud::camera::Intrinsics;
@@ -100,7 +100,9 @@ pub fn box_scene(seed: u64, index: u64, params: &BoxSceneParams) -> Option<BoxSc
 
     let shoot = Shoot::random(&mut rng);
     let dist = rng.random_range(params.distance_m.0..params.distance_m.1);
-    let view = View::random(&mut rng, dist, (0.0, 60.0), (0.0, 25.0));
+    // The generator's camera elevations and shoot tilts.
+    let d = CloudSynthParams::default();
+    let view = View::random(&mut rng, dist, d.elevation_deg, d.tilt_deg);
     let spacing_mm = 0.4 * (dist - 0.05).max(0.05) / f64::from(cam.fx) * 1e3;
     let mut samples = Vec::new();
     shoot.sample(spacing_mm, &mut samples);
