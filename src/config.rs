@@ -250,6 +250,9 @@ pub struct PoseConfig {
     /// frame's own), as a share of the angle between them (0: not at all); `up` above is a
     /// guess and is not leant towards; not for a hidden stem's pose.
     pub up_prior: f64,
+    /// A stem found more than this from a measured up is taken for a leaf or another object,
+    /// and the pose is built as for a hidden stem (`stem_hidden`), degrees; 180: off.
+    pub max_stem_tilt_deg: f64,
 }
 
 impl Default for PoseConfig {
@@ -274,6 +277,7 @@ impl Default for PoseConfig {
             stem_axis_depth_mm: 1.1,
             hidden_stem: p.hidden_stem,
             up_prior: p.up_prior,
+            max_stem_tilt_deg: crate::pose::MAX_STEM_TILT_DEG,
         }
     }
 }
@@ -303,6 +307,7 @@ impl PoseConfig {
             stem_axis_depth: self.stem_axis_depth_mm / 1e3,
             hidden_stem: self.hidden_stem,
             up_prior: self.up_prior,
+            max_stem_tilt: self.max_stem_tilt_deg.to_radians(),
             ..PoseParams::default()
         }
     }
@@ -628,6 +633,12 @@ mod tests {
         assert!(e.contains("output.camera_to_base.rotation"), "{e}");
         let e = Config::parse("[pose]\nk = 0\n").unwrap_err().to_string();
         assert!(e.contains("pose") && e.contains("k = 0"), "{e}");
+        for tilt in ["0.0", "181.0", "nan"] {
+            let e = Config::parse(&format!("[pose]\nmax_stem_tilt_deg = {tilt}\n"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("pose: max_stem_tilt_deg"), "{e}");
+        }
         let e = Config::parse("[camera]\nfps = 0\nreconnect_max_ms = 1\n")
             .unwrap_err()
             .to_string();

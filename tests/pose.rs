@@ -497,3 +497,43 @@ fn a_cloud_without_its_stem_gets_z_from_the_bud_and_the_leaf() {
     }
     assert!(!e.estimate(&with_stem, &params).unwrap().stem_hidden);
 }
+
+/// A detector's cut whose stem the bud and the leaf hide, while the search takes an edge of
+/// the leaf for it (`tests/fixtures/pose/implausible_stem.json`, see its `what`): that stem
+/// leaves v0 far from the measured up, so the pose is built from the bud and the leaf.
+#[test]
+fn a_stem_far_from_a_measured_up_gives_way_to_the_bud_and_the_leaf() {
+    let (f, truth, params) = rendered_cut(include_str!("fixtures/pose/implausible_stem.json"));
+    let measured = PoseParams {
+        up_measured: true,
+        ..params
+    };
+    let mut e = PoseEstimator::new();
+    let up = nalgebra::Vector3::from(f.up);
+    // Without the rule (180 degrees, or an up that is only a guess) the leaf's edge stays
+    // the stem: Z far from up and from the truth.
+    for plain in [
+        PoseParams {
+            max_stem_tilt: std::f64::consts::PI,
+            ..measured
+        },
+        params,
+    ] {
+        let est = e.estimate(&f.points, &plain).unwrap();
+        assert!(!est.stem_hidden);
+        assert!(est.pose.z().angle(&up).to_degrees() > 60.0);
+        assert!(Deviation::between(&est.pose, &truth).z_deg > 60.0);
+    }
+    let est = e.estimate(&f.points, &measured).unwrap();
+    let dev = Deviation::between(&est.pose, &truth);
+    assert!(est.stem_hidden && dev.correct(), "{dev:?}");
+    // The bud-and-leaf pose of a hidden stem: v1 a stub down Z.
+    let from_vertices = teabud::pose::Pose::from_vertices(&est.vertices).unwrap();
+    assert!(from_vertices.z().angle(&est.pose.z()) < 1e-4);
+    // A limit above the found stem's tilt keeps it.
+    let loose = PoseParams {
+        max_stem_tilt: 120f64.to_radians(),
+        ..measured
+    };
+    assert!(!e.estimate(&f.points, &loose).unwrap().stem_hidden);
+}

@@ -139,6 +139,11 @@ pub struct PoseArgs {
     /// truth's; 0: not at all); not for a hidden stem's pose.
     #[arg(long = "up-prior", default_value_t = PoseParams::default().up_prior)]
     up_prior: f64,
+    /// A stem found more than this many degrees from a measured up (`--up` given, or the
+    /// truth's) is taken for a leaf or another object: the pose comes from the bud and the
+    /// leaf (`stem_hidden`); 180: off.
+    #[arg(long = "max-stem-tilt-deg", default_value_t = teabud::pose::MAX_STEM_TILT_DEG)]
+    max_stem_tilt_deg: f64,
 }
 
 impl PoseArgs {
@@ -176,6 +181,7 @@ impl PoseArgs {
             stem_axis_depth: self.stem_axis_depth_mm / 1e3,
             hidden_stem: !self.no_hidden_stem,
             up_prior: self.up_prior,
+            max_stem_tilt: self.max_stem_tilt_deg.to_radians(),
         };
         p.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(p)

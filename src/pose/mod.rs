@@ -124,11 +124,21 @@ pub struct PoseParams {
     /// image-up on a camera pitched 0-60 degrees, the lean cost the generator's clouds 1.0
     /// and 1.4 points of correct poses (docs/pose.md step 7c).
     pub up_measured: bool,
+    /// A stem found more than this from a measured up, radians, is taken for a leaf or
+    /// another object: the shoot's own stem is hidden, and the pose is built from the bud and
+    /// the leaf as for a hidden stem ([`refine::implausible_stem`], [`Estimate::stem_hidden`]).
+    /// Needs [`Self::up_measured`] and [`Self::hidden_stem`]; pi turns it off. At 60 degrees
+    /// (the middle of the 55-70 degree plateau), shoots tilted up to 45 degrees lose nothing
+    /// (docs/pose.md step 8c).
+    pub max_stem_tilt: f64,
     /// The camera centre in the cloud's frame (the origin for clouds in the camera frame):
     /// the refinement discounts depth noise along the rays from it. A cloud moved into
     /// another frame must bring its viewpoint along.
     pub viewpoint: [f64; 3],
 }
+
+/// The default of [`PoseParams::max_stem_tilt`], degrees.
+pub const MAX_STEM_TILT_DEG: f64 = 60.0;
 
 impl Default for PoseParams {
     fn default() -> Self {
@@ -152,6 +162,7 @@ impl Default for PoseParams {
             hidden_stem: true,
             up_prior: 0.2,
             up_measured: false,
+            max_stem_tilt: MAX_STEM_TILT_DEG.to_radians(),
         }
     }
 }
@@ -331,6 +342,12 @@ impl PoseParams {
         }
         if !(self.up_prior.is_finite() && (0.0..=1.0).contains(&self.up_prior)) {
             bad.push(format!("up_prior = {} (must be in 0..=1)", self.up_prior));
+        }
+        if !(self.max_stem_tilt > 0.0 && self.max_stem_tilt <= std::f64::consts::PI) {
+            bad.push(format!(
+                "max_stem_tilt_deg = {} (must be in (0, 180])",
+                self.max_stem_tilt.to_degrees()
+            ));
         }
         if !(self.trim.is_finite() && self.trim >= 0.0) {
             bad.push(format!("trim = {} m (must be >= 0)", self.trim));
@@ -779,11 +796,22 @@ impl PoseEstimator {
                     est.stop = Some(fit.stop);
                 }
                 // Only the estimator's own choice among hypotheses, with an up to find the
-                // cloud's bottom by (a single start is a study of that start).
+                // cloud's bottom by (a single start is a study of that start). A stem found
+                // far from a measured up is no stem of this shoot either.
                 if params.hidden_stem
                     && hypotheses.len() > 1
                     && !est.truncated
                     && let Some((pose, vertices)) = refine::hidden_stem(cloud, &est.pose, params.up)
+                        .or_else(|| {
+                            params.up_measured.then(|| {
+                                refine::implausible_stem(
+                                    cloud,
+                                    &est.pose,
+                                    params.up,
+                                    params.max_stem_tilt,
+                                )
+                            })?
+                        })
                 {
                     est.pose = pose;
                     est.vertices = vertices.into_iter().collect();

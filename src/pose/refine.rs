@@ -621,22 +621,50 @@ const HIDDEN_STEM_STUB_M: f64 = 0.01;
 /// The pose of a shoot whose stem the cloud does not show (hidden behind a leaf, or lost by
 /// the camera on a thin stem), or None when `pose` shows one: its stem window is empty and
 /// its origin at the cloud's bottom along `up` ([`HIDDEN_STEM_BOTTOM_M`]). Without a stem
-/// the search has no stem arm to find and its Z is a guess (usually 40-70 degrees off). Here
-/// v0 is the cloud's bottom (the bud and the leaf both grow upwards from it), the leaf's tip
-/// the farthest point from it, the bud's the farthest point well off the leaf's direction,
-/// and Z lies between them ([`BUD_SHARE_OF_OPENING`]). Returns the pose and v0..v3, v1 a stub
-/// 10 mm down Z. `up` zero: None (no bottom to find).
+/// the search has no stem arm to find and its Z is a guess (usually 40-70 degrees off). The
+/// pose is [`from_bud_and_leaf`]. `up` zero: None (no bottom to find).
 pub fn hidden_stem(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> Option<(Pose, [Point; 4])> {
     let up = Vector3::from(up).try_normalize(1e-9)?;
     let (core, ring) = stem_window(cloud, pose);
-    if core + ring >= HIDDEN_STEM_WINDOW_POINTS || cloud.len() < BOTTOM_POINTS {
+    if core + ring >= HIDDEN_STEM_WINDOW_POINTS {
+        return None;
+    }
+    let v0 = bottom(cloud, &up)?;
+    if (pose.origin - v0).dot(&up) > HIDDEN_STEM_BOTTOM_M {
+        return None;
+    }
+    from_bud_and_leaf(cloud, v0)
+}
+
+/// The pose of a shoot whose found stem cannot be its stem: Z (`pose`'s, the stem the search
+/// and the refinement found) lies more than `max_tilt` radians from `up`, which must be
+/// measured (a BL1 shoot grows upwards; what the search took for the stem is then a leaf or
+/// another object, and the shoot's own stem is hidden). The pose is [`from_bud_and_leaf`];
+/// None when Z is within `max_tilt` of up, `up` is zero, or the cloud is too small.
+pub fn implausible_stem(
+    cloud: &[Point],
+    pose: &Pose,
+    up: [f64; 3],
+    max_tilt: f64,
+) -> Option<(Pose, [Point; 4])> {
+    let up = Vector3::from(up).try_normalize(1e-9)?;
+    if pose.z().angle(&up) <= max_tilt {
+        return None;
+    }
+    from_bud_and_leaf(cloud, bottom(cloud, &up)?)
+}
+
+/// The cloud's bottom along the unit `up`: the mean of its [`BOTTOM_POINTS`] lowest points
+/// (None for a smaller cloud).
+fn bottom(cloud: &[Point], up: &Vector3<f64>) -> Option<Vector3<f64>> {
+    if cloud.len() < BOTTOM_POINTS {
         return None;
     }
     // The lowest points, kept sorted by height in a fixed array.
     let mut lowest = [(f64::INFINITY, Vector3::zeros()); BOTTOM_POINTS];
     for p in cloud {
         let p = vec3(p);
-        let h = p.dot(&up);
+        let h = p.dot(up);
         if h < lowest[BOTTOM_POINTS - 1].0 {
             let at = lowest
                 .iter()
@@ -646,10 +674,15 @@ pub fn hidden_stem(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> Option<(Pose, 
             lowest[at] = (h, p);
         }
     }
-    let v0 = lowest.iter().map(|l| l.1).sum::<Vector3<f64>>() / BOTTOM_POINTS as f64;
-    if (pose.origin - v0).dot(&up) > HIDDEN_STEM_BOTTOM_M {
-        return None;
-    }
+    Some(lowest.iter().map(|l| l.1).sum::<Vector3<f64>>() / BOTTOM_POINTS as f64)
+}
+
+/// A shoot's pose from its bud and leaf alone, with v0 at the cloud's bottom `v0` (the bud
+/// and the leaf both grow upwards from it): the leaf's tip is the farthest point from v0,
+/// the bud's the farthest point well off the leaf's direction ([`BUD_OFF_LEAF_DEG`]), and Z
+/// lies between them ([`BUD_SHARE_OF_OPENING`]). Returns the pose and v0..v3, v1 a stub
+/// 10 mm down Z.
+fn from_bud_and_leaf(cloud: &[Point], v0: Vector3<f64>) -> Option<(Pose, [Point; 4])> {
     let farthest = |keep: &dyn Fn(&Vector3<f64>) -> bool| {
         cloud
             .iter()
