@@ -72,7 +72,7 @@ pub struct PoseParams {
     /// only; tried when no other hypothesis has a confidently supported stem). The stem is
     /// chosen among all arms, then the spare ones are dropped: a short, thin stem next to a
     /// wide leaf is otherwise often left without an arm (the loss covers the leaf with two),
-    /// and no stem choice can then find it. See [`keep_arms`]. 0: the hypothesis is not tried.
+    /// and no stem choice can then find it. See `keep_arms`. 0: the hypothesis is not tried.
     pub spare_arms: usize,
     /// Points farther than this from every edge of the fitted graph are dropped and the pose
     /// fitted again, up to [`MAX_TRIM_ROUNDS`] times, metres (0: off). In a canopy the cut

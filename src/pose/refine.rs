@@ -620,7 +620,7 @@ const HIDDEN_STEM_STUB_M: f64 = 0.01;
 
 /// The pose of a shoot whose stem the cloud does not show (hidden behind a leaf, or lost by
 /// the camera on a thin stem), or None when `pose` shows one: its stem window is empty and
-/// its origin at the cloud's bottom along `up` ([`HIDDEN_STEM_BOTTOM_M`]). Without a stem
+/// its origin within 5 mm of the cloud's bottom along `up` (`HIDDEN_STEM_BOTTOM_M`). Without a stem
 /// the search has no stem arm to find and its Z is a guess (usually 40-70 degrees off). The
 /// pose is [`from_bud_and_leaf`]. `up` zero: None (no bottom to find).
 pub fn hidden_stem(cloud: &[Point], pose: &Pose, up: [f64; 3]) -> Option<(Pose, [Point; 4])> {
@@ -679,10 +679,10 @@ fn bottom(cloud: &[Point], up: &Vector3<f64>) -> Option<Vector3<f64>> {
 
 /// A shoot's pose from its bud and leaf alone, with v0 at the cloud's bottom `v0` (the bud
 /// and the leaf both grow upwards from it): the leaf's tip is the farthest point from v0,
-/// the bud's the farthest point well off the leaf's direction ([`BUD_OFF_LEAF_DEG`]), and Z
+/// the bud's the farthest point more than 30 degrees off the leaf's direction, and Z
 /// lies between them ([`BUD_SHARE_OF_OPENING`]). Returns the pose and v0..v3, v1 a stub
 /// 10 mm down Z.
-fn from_bud_and_leaf(cloud: &[Point], v0: Vector3<f64>) -> Option<(Pose, [Point; 4])> {
+pub fn from_bud_and_leaf(cloud: &[Point], v0: Vector3<f64>) -> Option<(Pose, [Point; 4])> {
     let farthest = |keep: &dyn Fn(&Vector3<f64>) -> bool| {
         cloud
             .iter()
