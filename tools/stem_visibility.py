@@ -10,6 +10,13 @@ give its Z (the stem's direction) any point to rest on.
 
     python3 tools/stem_visibility.py samples/field [RECORDING ...]
 
+With `--wrong EVAL.json` (one recording: `teabud eval-replay REC --breakdown --json >
+EVAL.json`), it also lists the replay's wrong poses one by one: the class of miss, the
+errors, and at how many of the 12 points the true stem shows, is hidden by something nearer
+the camera, or has no depth or only the background behind it (over the whole image: a
+hidden stem often lies below the box, which covers what is seen). A wrong pose is matched to
+its true bud by the box (the highest IoU in its frame).
+
 Needs numpy and Pillow. Pinhole colour intrinsics only (the renderer's; depth aligned).
 """
 import json
@@ -19,45 +26,100 @@ import numpy as np
 from PIL import Image
 
 
-def stems_seen(rec, min_visible=0.3, samples=12, tol_m=0.004):
+def stem_points(bud, depth, c, in_box=True, samples=12, tol_m=0.004):
+    """(seen, nearer, missing) of the stem's sample points (inside the bud's box, or in the
+    whole image): seen within tol_m of the point's depth, something nearer the camera, no
+    depth or a depth behind."""
+    v = np.array(bud["vertices"])
+    x1, y1, x2, y2 = bud["box"]
+    h, w = depth.shape
+    seen = nearer = missing = 0
+    for s in np.linspace(0.05, 0.9, samples):
+        p = v[1] + (v[0] - v[1]) * s
+        u = c["fx"] * p[0] / p[2] + c["ppx"]
+        r = c["fy"] * p[1] / p[2] + c["ppy"]
+        ui, ri = int(round(u)), int(round(r))
+        if not (0 <= ui < w and 0 <= ri < h) or (in_box and not (x1 <= u <= x2 and y1 <= r <= y2)):
+            continue
+        d = depth[ri, ui]
+        if d > 0 and abs(d - p[2]) <= tol_m:
+            seen += 1
+        elif d > 0 and d < p[2]:
+            nearer += 1
+        else:
+            missing += 1
+    return seen, nearer, missing
+
+
+def frames(rec):
     gt = json.load(open(f"{rec}/gt.json"))
     cam = json.load(open(f"{rec}/camera.json"))
     c, scale = cam["color"], cam.get("depth_scale", 0.001)
-    total = hidden = 0
     for i, frame in enumerate(gt["frames"]):
         depth = np.array(Image.open(f"{rec}/{i:06d}.depth.png")).astype(float) * scale
-        h, w = depth.shape
+        yield i, frame, depth, c
+
+
+def stems_seen(rec, min_visible=0.3):
+    total = hidden = 0
+    for _, frame, depth, c in frames(rec):
         for bud in frame["buds"]:
             if bud["visible"] < min_visible:
                 continue
             total += 1
-            v = np.array(bud["vertices"])
-            x1, y1, x2, y2 = bud["box"]
-            seen = 0
-            for s in np.linspace(0.05, 0.9, samples):
-                p = v[1] + (v[0] - v[1]) * s
-                u = c["fx"] * p[0] / p[2] + c["ppx"]
-                r = c["fy"] * p[1] / p[2] + c["ppy"]
-                ui, ri = int(round(u)), int(round(r))
-                if not (x1 <= u <= x2 and y1 <= r <= y2 and 0 <= ui < w and 0 <= ri < h):
-                    continue
-                d = depth[ri, ui]
-                seen += d > 0 and abs(d - p[2]) <= tol_m
-            hidden += seen < 2
+            hidden += stem_points(bud, depth, c)[0] < 2
     return total, hidden
 
 
+def iou(a, b):
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    inter = max(w, 0) * max(h, 0)
+    area = lambda r: (r[2] - r[0]) * (r[3] - r[1])
+    return inter / max(area(a) + area(b) - inter, 1e-9)
+
+
+def wrong_poses(rec, eval_json):
+    score = json.load(open(eval_json))["score"]
+    wrong = score.get("wrong_poses")
+    if wrong is None:
+        sys.exit(f"{eval_json}: no wrong_poses (run teabud eval-replay with --breakdown --json)")
+    by_seq = {i: (frame, depth, c) for i, frame, depth, c in frames(rec)}
+    print(f"{len(wrong)} wrong poses of {score['matched']} matched: seq, box, miss, Z / origin error; "
+          "the true stem's 12 points: seen / hidden by something nearer / no depth or background")
+    covered = 0
+    for w in wrong:
+        frame, depth, c = by_seq[w["seq"]]
+        bud = max(frame["buds"], key=lambda b: iou(b["box"], w["box"]))
+        seen, nearer, missing = stem_points(bud, depth, c, in_box=False)
+        covered += seen < 2
+        box = ", ".join(f"{x:.0f}" for x in w["box"])
+        z = "-" if w["z_deg"] is None else f"{w['z_deg']:.1f} deg"
+        o = "-" if w["origin_mm"] is None else f"{w['origin_mm']:.1f} mm"
+        print(f"  {w['seq']:4d}  {'[' + box + ']':<22}  {w['miss']:<11}  {z:>9} / {o:>8}  "
+              f"stem {seen:2d} / {nearer:2d} / {missing:2d}{'  (not in view)' if seen < 2 else ''}")
+    print(f"{covered} of {len(wrong)} wrong poses have a stem the camera cannot see (fewer than 2 of 12 points)")
+
+
 def main():
-    if len(sys.argv) < 2:
+    args = sys.argv[1:]
+    wrong = None
+    if "--wrong" in args:
+        k = args.index("--wrong")
+        wrong = args[k + 1] if k + 1 < len(args) else sys.exit(__doc__)
+        del args[k : k + 2]
+    if not args or (wrong and len(args) != 1):
         sys.exit(__doc__)
     all_total = all_hidden = 0
-    for rec in sys.argv[1:]:
+    for rec in args:
         total, hidden = stems_seen(rec)
         all_total += total
         all_hidden += hidden
         print(f"{rec}: {total} labelled buds, {hidden} with the stem hidden ({100 * hidden / max(total, 1):.1f} %)")
-    if len(sys.argv) > 2:
+    if len(args) > 1:
         print(f"all: {all_total} labelled buds, {all_hidden} with the stem hidden ({100 * all_hidden / max(all_total, 1):.1f} %)")
+    if wrong:
+        wrong_poses(args[0], wrong)
 
 
 if __name__ == "__main__":
