@@ -84,7 +84,8 @@ def wrong_poses(rec, eval_json):
     wrong = score.get("wrong_poses")
     if wrong is None:
         sys.exit(f"{eval_json}: no wrong_poses (run teabud eval-replay with --breakdown --json)")
-    by_seq = {i: (frame, depth, c) for i, frame, depth, c in frames(rec)}
+    # The replay names frames by their `seq` (gt.json's), not by their place in the file.
+    by_seq = {frame.get("seq", i): (frame, depth, c) for i, frame, depth, c in frames(rec)}
     print(f"{len(wrong)} wrong poses of {score['matched']} matched: seq, box, miss, Z / origin error; "
           "the true stem's 12 points: seen / hidden by something nearer / no depth or background")
     covered = 0
