@@ -617,6 +617,12 @@ const BUD_OFF_LEAF_DEG: f64 = 30.0;
 pub const BUD_SHARE_OF_OPENING: f64 = 0.23;
 /// The stub v1 of a pose whose stem is hidden: this far down Z from v0, metres.
 const HIDDEN_STEM_STUB_M: f64 = 0.01;
+/// A bud-and-leaf pose's origin lies this far down Z from the cloud's bottom, metres. The
+/// lowest points are on the near surface of the bud's and the petiole's bases, above the
+/// stem's axis where the bud and the leaf meet: on the matched buds' clouds of four sets
+/// (the sample, seeds 500-505, 600-605, 700-705), the bottom lay a median 0.9-1.2 mm above
+/// the true bifurcation along it, where Z was right.
+const HIDDEN_STEM_DROP_M: f64 = 0.001;
 
 /// The pose of a shoot whose stem the cloud does not show (hidden behind a leaf, or lost by
 /// the camera on a thin stem), or None when `pose` shows one: its stem window is empty and
@@ -680,8 +686,9 @@ fn bottom(cloud: &[Point], up: &Vector3<f64>) -> Option<Vector3<f64>> {
 /// A shoot's pose from its bud and leaf alone, with v0 at the cloud's bottom `v0` (the bud
 /// and the leaf both grow upwards from it): the leaf's tip is the farthest point from v0,
 /// the bud's the farthest point more than 30 degrees off the leaf's direction, and Z
-/// lies between them ([`BUD_SHARE_OF_OPENING`]). Returns the pose and v0..v3, v1 a stub
-/// 10 mm down Z.
+/// lies between them ([`BUD_SHARE_OF_OPENING`]). The origin is 1 mm down Z from `v0`,
+/// onto the bifurcation below the bases' surface. Returns the pose and v0..v3 (v0 the
+/// origin), v1 a stub 10 mm down Z.
 pub fn from_bud_and_leaf(cloud: &[Point], v0: Vector3<f64>) -> Option<(Pose, [Point; 4])> {
     let farthest = |keep: &dyn Fn(&Vector3<f64>) -> bool| {
         cloud
@@ -696,10 +703,15 @@ pub fn from_bud_and_leaf(cloud: &[Point], v0: Vector3<f64>) -> Option<(Pose, [Po
     let bud_tip = farthest(&|w| w.angle(&leaf) > off)?;
     let bud = Unit::try_new(bud_tip, 1e-6)?;
     let z = bud.try_slerp(&leaf, BUD_SHARE_OF_OPENING, 1e-9)?;
-    let hidden = Pose::from_axes(v0, z.into_inner(), bud.cross(&leaf))?;
-    let stub = v0 - hidden.z() * HIDDEN_STEM_STUB_M;
+    let z = z.into_inner();
+    let origin = v0 - z * HIDDEN_STEM_DROP_M;
+    let hidden = Pose::from_axes(origin, z, bud.cross(&leaf))?;
+    let stub = origin - hidden.z() * HIDDEN_STEM_STUB_M;
     let p = |w: Vector3<f64>| -> Point { w.cast::<f32>().into() };
-    Some((hidden, [p(v0), p(stub), p(v0 + bud_tip), p(v0 + leaf_tip)]))
+    Some((
+        hidden,
+        [p(origin), p(stub), p(v0 + bud_tip), p(v0 + leaf_tip)],
+    ))
 }
 
 /// Leans the pose's Z `share` of the way towards `up` along the great circle between them,
@@ -934,5 +946,33 @@ mod tests {
         // All the way: Z is up.
         let full = lean_towards_up(p, up, 1.0);
         assert!((full.z() - Vector3::from(up)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_bud_and_leaf_pose_sits_below_the_bases_surface_nearer_the_bifurcation() {
+        // A bud (10 degrees off up) and a leaf (60 degrees to the other side) leaving the
+        // junction j at 0.3 m; as on a real cloud, their surfaces start a little above j.
+        let (j, up) = (Vector3::new(0.0, 0.0, 0.3), Vector3::new(0.0, -1.0, 0.0));
+        let arm = |deg: f64| Vector3::new(deg.to_radians().sin(), -deg.to_radians().cos(), 0.0);
+        // The leaf (40 mm) is longer than the bud (20 mm), as on a BL1 shoot.
+        let cloud: Vec<Point> = (2..=80)
+            .flat_map(|i| {
+                let t = i as f64 * 0.0005;
+                [j + arm(10.0) * t.min(0.02), j + arm(-60.0) * t]
+            })
+            .map(|p| p.cast::<f32>().into())
+            .collect();
+        let v0 = bottom(&cloud, &up).unwrap();
+        let (pose, vertices) = from_bud_and_leaf(&cloud, v0).unwrap();
+        let drop = (v0 - pose.origin).dot(&pose.z());
+        assert!((drop - HIDDEN_STEM_DROP_M).abs() < 1e-9, "{drop}");
+        assert!((pose.origin - j).norm() < (v0 - j).norm());
+        assert!(
+            (vec3(&vertices[0]) - pose.origin).norm() < 1e-6,
+            "v0 is the origin"
+        );
+        // Z between the bud and the leaf, near the bud.
+        let from_up = pose.z().angle(&up).to_degrees();
+        assert!(from_up < 10.0, "{from_up}");
     }
 }
