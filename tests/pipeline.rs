@@ -233,7 +233,8 @@ fn the_detector_is_hurried_only_when_live_and_behind_and_each_hurry_is_counted()
             ..Default::default()
         };
         let s = run(
-            Box::new(Frames::new(12, step_ms)),
+            // 30 frames 5 ms apart leave the 20 ms detector about eight to take.
+            Box::new(Frames::new(if step_ms < 10.0 { 30 } else { 12 }, step_ms)),
             detect,
             &config,
             &options,
