@@ -52,17 +52,26 @@ def stem_points(bud, depth, c, in_box=True, samples=12, tol_m=0.004):
 
 
 def frames(rec):
+    """The recording's labelled frames, read once: (seq, gt frame, depth in metres, intrinsics).
+    The depth file is the one frames.jsonl names for the frame's seq (gt.json's frames are in
+    the recording's order; without a seq, a frame's place is its seq)."""
     gt = json.load(open(f"{rec}/gt.json"))
     cam = json.load(open(f"{rec}/camera.json"))
     c, scale = cam["color"], cam.get("depth_scale", 0.001)
+    with open(f"{rec}/frames.jsonl") as f:
+        files = [json.loads(line) for line in f if line.strip()]
+    depth_of = {r.get("seq", i): r["depth"] for i, r in enumerate(files)}
+    out = []
     for i, frame in enumerate(gt["frames"]):
-        depth = np.array(Image.open(f"{rec}/{i:06d}.depth.png")).astype(float) * scale
-        yield i, frame, depth, c
+        seq = frame.get("seq", i)
+        depth = np.array(Image.open(f"{rec}/{depth_of[seq]}")).astype(np.float32) * np.float32(scale)
+        out.append((seq, frame, depth, c))
+    return out
 
 
-def stems_seen(rec, min_visible=0.3):
+def stems_seen(loaded, min_visible=0.3):
     total = hidden = 0
-    for _, frame, depth, c in frames(rec):
+    for _, frame, depth, c in loaded:
         for bud in frame["buds"]:
             if bud["visible"] < min_visible:
                 continue
@@ -79,13 +88,13 @@ def iou(a, b):
     return inter / max(area(a) + area(b) - inter, 1e-9)
 
 
-def wrong_poses(rec, eval_json):
+def wrong_poses(loaded, eval_json):
     score = json.load(open(eval_json))["score"]
     wrong = score.get("wrong_poses")
     if wrong is None:
         sys.exit(f"{eval_json}: no wrong_poses (run teabud eval-replay with --breakdown --json)")
     # The replay names frames by their `seq` (gt.json's), not by their place in the file.
-    by_seq = {frame.get("seq", i): (frame, depth, c) for i, frame, depth, c in frames(rec)}
+    by_seq = {seq: (frame, depth, c) for seq, frame, depth, c in loaded}
     print(f"{len(wrong)} wrong poses of {score['matched']} matched: seq, box, miss, Z / origin error; "
           "the true stem's 12 points: seen / hidden by something nearer / no depth or background")
     covered = 0
@@ -113,14 +122,15 @@ def main():
         sys.exit(__doc__)
     all_total = all_hidden = 0
     for rec in args:
-        total, hidden = stems_seen(rec)
+        loaded = frames(rec)
+        total, hidden = stems_seen(loaded)
         all_total += total
         all_hidden += hidden
         print(f"{rec}: {total} labelled buds, {hidden} with the stem hidden ({100 * hidden / max(total, 1):.1f} %)")
     if len(args) > 1:
         print(f"all: {all_total} labelled buds, {all_hidden} with the stem hidden ({100 * all_hidden / max(all_total, 1):.1f} %)")
     if wrong:
-        wrong_poses(args[0], wrong)
+        wrong_poses(loaded, wrong)
 
 
 if __name__ == "__main__":
