@@ -683,8 +683,8 @@ fn bottom(cloud: &[Point], up: &Vector3<f64>) -> Option<Vector3<f64>> {
     Some(lowest.iter().map(|l| l.1).sum::<Vector3<f64>>() / BOTTOM_POINTS as f64)
 }
 
-/// A shoot's pose from its bud and leaf alone, with v0 at the cloud's bottom `v0` (the bud
-/// and the leaf both grow upwards from it): the leaf's tip is the farthest point from v0,
+/// A shoot's pose from its bud and leaf alone, given the cloud's bottom `v0` (the bud and
+/// the leaf both grow upwards from it): the leaf's tip is the farthest point from v0,
 /// the bud's the farthest point more than 30 degrees off the leaf's direction, and Z
 /// lies between them ([`BUD_SHARE_OF_OPENING`]). The origin is 1 mm down Z from `v0`,
 /// onto the bifurcation below the bases' surface. Returns the pose and v0..v3 (v0 the
