@@ -221,6 +221,14 @@ fn the_detector_is_hurried_only_when_live_and_behind_and_each_hurry_is_counted()
         // the 18 buds of a frame took more than 80 ms there on the test profile's build).
         let mut config = Config::default();
         config.budget.pose_ms = 2.0;
+        // Live and behind: 60 frames 5 ms apart leave the 20 ms detector about fifteen to
+        // take, and still several on a loaded machine (one waiting slot: it takes as many
+        // frames as its detections fit in the stream's 300 ms).
+        let frames = if policy == Policy::Live && step_ms < 10.0 {
+            60
+        } else {
+            12
+        };
         let hurried = Arc::new(Mutex::new(Vec::new()));
         let detect = Box::new(Slow {
             inner: TruthDetect::new(&truth(), 0.3),
@@ -233,8 +241,7 @@ fn the_detector_is_hurried_only_when_live_and_behind_and_each_hurry_is_counted()
             ..Default::default()
         };
         let s = run(
-            // 30 frames 5 ms apart leave the 20 ms detector about eight to take.
-            Box::new(Frames::new(if step_ms < 10.0 { 30 } else { 12 }, step_ms)),
+            Box::new(Frames::new(frames, step_ms)),
             detect,
             &config,
             &options,
