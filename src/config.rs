@@ -248,7 +248,8 @@ pub struct PoseConfig {
     pub hidden_stem: bool,
     /// How far the reported Z leans towards a measured up (`output.camera_to_base`, or the
     /// frame's own), as a share of the angle between them (0: not at all); `up` above is a
-    /// guess and is not leant towards; not for a hidden stem's pose.
+    /// guess and is not leant towards. A hidden stem's pose (from the bud and the leaf) is
+    /// leant too.
     pub up_prior: f64,
     /// A stem found more than this from a measured up is taken for a leaf or another object,
     /// and the pose is built as for a hidden stem (`stem_hidden`), degrees; 180: off.

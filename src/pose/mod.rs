@@ -115,9 +115,9 @@ pub struct PoseParams {
     /// (0: not at all; [`refine::lean_towards_up`]). A prior that a BL1 shoot grows near
     /// world-up: a short or partly hidden stem gives a noisy line, and its errors mostly tilt
     /// Z away from up. It costs a shoot tilted by t degrees `up_prior * t` degrees of Z error
-    /// when its stem is measured exactly. Applied only with [`Self::up_measured`], and not
-    /// to a hidden stem's pose (built from the bud and the leaf) nor without the junction
-    /// refinement (the paper's frame).
+    /// when its stem is measured exactly. Applied only with [`Self::up_measured`], also to
+    /// a hidden stem's pose (built from the bud and the leaf; since stop 31), and not
+    /// without the junction refinement (the paper's frame).
     pub up_prior: f64,
     /// Whether `up` is measured (the hand-eye calibration, a recording's or the truth's up)
     /// rather than a guess such as image-up. Only a measured up is leant towards: with
@@ -813,7 +813,14 @@ impl PoseEstimator {
                             })?
                         })
                 {
-                    est.pose = pose;
+                    // Z from the shoot's proportions is a guess too: leant towards a measured
+                    // up as a found stem's is (docs/pose.md step 8b).
+                    let mut vertices = vertices;
+                    est.pose = if params.up_measured {
+                        refine::lean_bud_and_leaf(pose, &mut vertices, params.up, params.up_prior)
+                    } else {
+                        pose
+                    };
                     est.vertices = vertices.into_iter().collect();
                     est.stem_hidden = true;
                 } else if params.refine == refine::Refine::Junction

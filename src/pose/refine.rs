@@ -731,6 +731,15 @@ pub fn lean_towards_up(pose: Pose, up: [f64; 3], share: f64) -> Pose {
         .unwrap_or(pose)
 }
 
+/// [`lean_towards_up`] for a bud-and-leaf pose ([`from_bud_and_leaf`]): its Z is leant the
+/// same way, and the stub v1 follows it, so that `vertices` still give the reported frame.
+pub fn lean_bud_and_leaf(pose: Pose, vertices: &mut [Point; 4], up: [f64; 3], share: f64) -> Pose {
+    let leant = lean_towards_up(pose, up, share);
+    let stub = leant.origin - leant.z() * HIDDEN_STEM_STUB_M;
+    vertices[1] = stub.cast::<f32>().into();
+    leant
+}
+
 /// Moves the origin `depth` metres away from the camera at `eye`, across Z: from the line
 /// through the stem's visible surface to its axis, where the true bifurcation lies.
 pub fn onto_axis(pose: Pose, eye: [f64; 3], depth: f64) -> Pose {
@@ -974,5 +983,14 @@ mod tests {
         // Z between the bud and the leaf, near the bud.
         let from_up = pose.z().angle(&up).to_degrees();
         assert!(from_up < 10.0, "{from_up}");
+        // Leant towards up, the stub follows Z, so the vertices still give the frame.
+        let mut leant_vertices = vertices;
+        let leant = lean_bud_and_leaf(pose, &mut leant_vertices, up.into(), 0.5);
+        let leant_up = leant.z().angle(&up).to_degrees();
+        assert!((leant_up - 0.5 * from_up).abs() < 1e-6, "{leant_up}");
+        assert_eq!(leant.origin, pose.origin);
+        let framed = Pose::from_vertices(&leant_vertices).unwrap();
+        assert!(framed.z().angle(&leant.z()) < 1e-4);
+        assert!(framed.z().angle(&pose.z()) > 1e-3, "v1 moved with Z");
     }
 }
