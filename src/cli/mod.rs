@@ -136,7 +136,7 @@ pub struct PoseArgs {
     #[arg(long = "no-hidden-stem")]
     no_hidden_stem: bool,
     /// Lean the reported Z this share of the way towards a measured up (`--up` given, or the
-    /// truth's; 0: not at all); not for a hidden stem's pose.
+    /// truth's; 0: not at all), a hidden stem's pose (from the bud and the leaf) too.
     #[arg(long = "up-prior", default_value_t = PoseParams::default().up_prior)]
     up_prior: f64,
     /// A stem found more than this many degrees from a measured up (`--up` given, or the

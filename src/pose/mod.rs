@@ -801,8 +801,8 @@ impl PoseEstimator {
                 if params.hidden_stem
                     && hypotheses.len() > 1
                     && !est.truncated
-                    && let Some((pose, vertices)) = refine::hidden_stem(cloud, &est.pose, params.up)
-                        .or_else(|| {
+                    && let Some((pose, mut vertices)) =
+                        refine::hidden_stem(cloud, &est.pose, params.up).or_else(|| {
                             params.up_measured.then(|| {
                                 refine::implausible_stem(
                                     cloud,
@@ -815,7 +815,6 @@ impl PoseEstimator {
                 {
                     // Z from the shoot's proportions is a guess too: leant towards a measured
                     // up as a found stem's is (docs/pose.md step 8b).
-                    let mut vertices = vertices;
                     est.pose = if params.up_measured {
                         refine::lean_bud_and_leaf(pose, &mut vertices, params.up, params.up_prior)
                     } else {
