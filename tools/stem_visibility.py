@@ -52,21 +52,19 @@ def stem_points(bud, depth, c, in_box=True, samples=12, tol_m=0.004):
 
 
 def frames(rec):
-    """The recording's labelled frames, read once: (seq, gt frame, depth in metres, intrinsics).
-    The depth file is the one frames.jsonl names for the frame's seq (gt.json's frames are in
-    the recording's order; without a seq, a frame's place is its seq)."""
+    """The recording's labelled frames, one at a time: (seq, gt frame, depth in metres,
+    intrinsics). The depth file is the one frames.jsonl names for the frame's seq (gt.json's
+    frames are in the recording's order; without a seq, a frame's place is its seq)."""
     gt = json.load(open(f"{rec}/gt.json"))
     cam = json.load(open(f"{rec}/camera.json"))
     c, scale = cam["color"], cam.get("depth_scale", 0.001)
     with open(f"{rec}/frames.jsonl") as f:
         files = [json.loads(line) for line in f if line.strip()]
     depth_of = {r.get("seq", i): r["depth"] for i, r in enumerate(files)}
-    out = []
     for i, frame in enumerate(gt["frames"]):
         seq = frame.get("seq", i)
         depth = np.array(Image.open(f"{rec}/{depth_of[seq]}")).astype(np.float32) * np.float32(scale)
-        out.append((seq, frame, depth, c))
-    return out
+        yield seq, frame, depth, c
 
 
 def stems_seen(loaded, min_visible=0.3):
@@ -122,7 +120,8 @@ def main():
         sys.exit(__doc__)
     all_total = all_hidden = 0
     for rec in args:
-        loaded = frames(rec)
+        # Streamed, unless --wrong needs the frames a second time (one recording only).
+        loaded = list(frames(rec)) if wrong else frames(rec)
         total, hidden = stems_seen(loaded)
         all_total += total
         all_hidden += hidden
