@@ -254,6 +254,11 @@ pub struct PoseConfig {
     /// A stem found more than this from a measured up is taken for a leaf or another object,
     /// and the pose is built as for a hidden stem (`stem_hidden`), degrees; 180: off.
     pub max_stem_tilt_deg: f64,
+    /// The spread of a shoot's tilt from a measured up (as for `up_prior`) in the plane
+    /// through the camera and its stem, degrees: the reported stem is leant towards up in
+    /// that plane by v / (v + prior^2) of the angle, v the variance of its slope in depth as
+    /// its points measure it, before `up_prior`'s lean; 0: off.
+    pub view_prior_deg: f64,
 }
 
 impl Default for PoseConfig {
@@ -279,6 +284,7 @@ impl Default for PoseConfig {
             hidden_stem: p.hidden_stem,
             up_prior: p.up_prior,
             max_stem_tilt_deg: crate::pose::MAX_STEM_TILT_DEG,
+            view_prior_deg: crate::pose::VIEW_PRIOR_DEG,
         }
     }
 }
@@ -309,6 +315,7 @@ impl PoseConfig {
             hidden_stem: self.hidden_stem,
             up_prior: self.up_prior,
             max_stem_tilt: self.max_stem_tilt_deg.to_radians(),
+            view_prior: self.view_prior_deg.to_radians(),
             ..PoseParams::default()
         }
     }
@@ -644,6 +651,12 @@ mod tests {
                 .unwrap_err()
                 .to_string();
             assert!(e.contains("pose: max_stem_tilt_deg"), "{e}");
+        }
+        for prior in ["-1.0", "91.0", "nan"] {
+            let e = Config::parse(&format!("[pose]\nview_prior_deg = {prior}\n"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("pose: view_prior_deg"), "{e}");
         }
         let e = Config::parse("[camera]\nfps = 0\nreconnect_max_ms = 1\n")
             .unwrap_err()

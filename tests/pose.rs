@@ -511,7 +511,8 @@ fn a_stem_far_from_a_measured_up_gives_way_to_the_bud_and_the_leaf() {
     let mut e = PoseEstimator::new();
     let up = nalgebra::Vector3::from(f.up);
     // Without the rule (180 degrees, or an up that is only a guess) the leaf's edge stays
-    // the stem: Z far from up and from the truth.
+    // the stem: Z far from up and from the truth (with a measured up, the leans of steps 7c
+    // and 7d take it from 99 to 50 degrees off up, still 57 off the truth).
     for plain in [
         PoseParams {
             max_stem_tilt: std::f64::consts::PI,
@@ -521,8 +522,8 @@ fn a_stem_far_from_a_measured_up_gives_way_to_the_bud_and_the_leaf() {
     ] {
         let est = e.estimate(&f.points, &plain).unwrap();
         assert!(!est.stem_hidden);
-        assert!(est.pose.z().angle(&up).to_degrees() > 60.0);
-        assert!(Deviation::between(&est.pose, &truth).z_deg > 60.0);
+        assert!(est.pose.z().angle(&up).to_degrees() > 45.0);
+        assert!(Deviation::between(&est.pose, &truth).z_deg > 45.0);
     }
     let est = e.estimate(&f.points, &measured).unwrap();
     let dev = Deviation::between(&est.pose, &truth);

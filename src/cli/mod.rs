@@ -144,6 +144,11 @@ pub struct PoseArgs {
     /// leaf (`stem_hidden`); 180: off.
     #[arg(long = "max-stem-tilt-deg", default_value_t = teabud::pose::MAX_STEM_TILT_DEG)]
     max_stem_tilt_deg: f64,
+    /// The spread of a shoot's tilt from a measured up in the plane through the camera and
+    /// its stem, degrees: a stem whose slope in depth its points leave unmeasured is leant
+    /// towards up in that plane (0: off).
+    #[arg(long = "view-prior-deg", default_value_t = teabud::pose::VIEW_PRIOR_DEG)]
+    view_prior_deg: f64,
 }
 
 impl PoseArgs {
@@ -182,6 +187,7 @@ impl PoseArgs {
             hidden_stem: !self.no_hidden_stem,
             up_prior: self.up_prior,
             max_stem_tilt: self.max_stem_tilt_deg.to_radians(),
+            view_prior: self.view_prior_deg.to_radians(),
         };
         p.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(p)

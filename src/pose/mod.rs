@@ -131,6 +131,15 @@ pub struct PoseParams {
     /// (the middle of the 55-70 degree plateau), shoots tilted up to 45 degrees lose nothing
     /// (docs/pose.md step 8c).
     pub max_stem_tilt: f64,
+    /// The spread of a shoot's tilt from a measured up within the plane through the camera
+    /// and its stem, radians: the reported stem's Z turns towards up in that plane by
+    /// v / (v + view_prior^2) of the angle, v the variance of the line's slope there as its
+    /// points measure it ([`refine::lean_in_view`]), and the bifurcation is found again on the
+    /// leant line. Depth noise blurs a stem's slope in that plane, so a short stem's line is
+    /// leant far, a long clean one hardly. Before the lean of [`Self::up_prior`]; only with
+    /// [`Self::up_measured`]; 0 turns it off. 10 degrees: the middle of the 8-11 degree
+    /// plateau on the set it was chosen on (docs/pose.md step 7d).
+    pub view_prior: f64,
     /// The camera centre in the cloud's frame (the origin for clouds in the camera frame):
     /// the refinement discounts depth noise along the rays from it. A cloud moved into
     /// another frame must bring its viewpoint along.
@@ -139,6 +148,8 @@ pub struct PoseParams {
 
 /// The default of [`PoseParams::max_stem_tilt`], degrees.
 pub const MAX_STEM_TILT_DEG: f64 = 60.0;
+/// The default of [`PoseParams::view_prior`], degrees.
+pub const VIEW_PRIOR_DEG: f64 = 10.0;
 
 impl Default for PoseParams {
     fn default() -> Self {
@@ -163,6 +174,7 @@ impl Default for PoseParams {
             up_prior: 0.2,
             up_measured: false,
             max_stem_tilt: MAX_STEM_TILT_DEG.to_radians(),
+            view_prior: VIEW_PRIOR_DEG.to_radians(),
         }
     }
 }
@@ -347,6 +359,14 @@ impl PoseParams {
             bad.push(format!(
                 "max_stem_tilt_deg = {} (must be in (0, 180])",
                 self.max_stem_tilt.to_degrees()
+            ));
+        }
+        if !(self.view_prior.is_finite()
+            && (0.0..=std::f64::consts::FRAC_PI_2).contains(&self.view_prior))
+        {
+            bad.push(format!(
+                "view_prior_deg = {} (must be in 0..=90)",
+                self.view_prior.to_degrees()
             ));
         }
         if !(self.trim.is_finite() && self.trim >= 0.0) {
@@ -643,6 +663,7 @@ impl PoseEstimator {
             });
         }
         let mut denoised = false;
+        let input = points;
         let points = match params.denoise {
             Some(d) => {
                 let eye = params.viewpoint.map(|c| c as f32);
@@ -683,9 +704,12 @@ impl PoseEstimator {
                 spread_m: spread(1),
             });
         }
-        // Taken out for the estimate so the hypotheses can borrow the other buffers mutably.
+        // Taken out for the estimate so the hypotheses can borrow the other buffers mutably
+        // (the points before the voxel filter too: the reported stem's lean reads them).
         let owned = std::mem::take(&mut self.cloud);
         let cloud: &[Point] = &owned;
+        let denoised_points = std::mem::take(&mut self.denoised);
+        let points: &[Point] = if denoised { &denoised_points } else { input };
         let mut est = Estimate {
             points_in: points.len(),
             points_used: cloud.len(),
@@ -834,6 +858,21 @@ impl PoseEstimator {
                         params.viewpoint,
                         &mut self.refine,
                     );
+                    // Then leant in view as far as the stem leaves its slope in depth
+                    // unmeasured (docs/pose.md step 7d), before the lean of step 7c.
+                    let pose = if params.up_measured {
+                        refine::lean_in_view(
+                            points,
+                            cloud,
+                            pose,
+                            params.viewpoint,
+                            params.up,
+                            params.view_prior,
+                            &mut self.refine,
+                        )
+                    } else {
+                        pose
+                    };
                     let pose = refine::onto_axis(pose, params.viewpoint, params.stem_axis_depth);
                     est.pose = if params.up_measured {
                         refine::lean_towards_up(pose, params.up, params.up_prior)
@@ -847,6 +886,7 @@ impl PoseEstimator {
         est.picking_point = est.pose.picking_point(params.picking_distance);
         est.elapsed = start.elapsed();
         self.cloud = owned;
+        self.denoised = denoised_points;
         Ok((est, won))
     }
 }

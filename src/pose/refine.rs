@@ -451,12 +451,30 @@ fn junction_pass(
         base = c + d * (base - c).dot(&d);
         dir = d;
     }
+    (
+        bifurcation(cloud, base, dir, v0, eye, reach, &mut bufs.heights),
+        dir,
+    )
+}
+
+/// The bifurcation on the stem line through `base` along `dir`: where the off-stem points
+/// within `reach` of the line leave it (a low quantile of their heights, less
+/// [`JUNCTION_BIAS_M`]); on too few off-stem points, `v0` projected onto the line.
+/// `heights` is scratch.
+fn bifurcation(
+    cloud: &[Point],
+    base: Vector3<f64>,
+    dir: Vector3<f64>,
+    v0: Vector3<f64>,
+    eye: Vector3<f64>,
+    reach: f64,
+    heights: &mut Vec<(f64, u32)>,
+) -> Vector3<f64> {
     // Heights along the stem line of the points that have left it (laterally: depth noise
     // along the ray is discounted, see LATERAL_RAY_WEIGHT): the lowest of them, a low
     // quantile robust to stray points, mark the bifurcation.
     let ray = (base - eye).normalize();
     let lateral = |u: Vector3<f64>| (u - ray * ((1.0 - LATERAL_RAY_WEIGHT) * u.dot(&ray))).norm();
-    let heights = &mut bufs.heights;
     heights.clear();
     for (i, p) in cloud.iter().enumerate() {
         let w = vec3(p) - base;
@@ -475,7 +493,7 @@ fn junction_pass(
         lateral(w - dir * w.dot(&dir)) < reach
     };
     let supported = |i: u32| within(i) && supported(cloud, &cloud[i as usize]);
-    let origin = if count >= MIN_STEM_POINTS {
+    if count >= MIN_STEM_POINTS {
         let rank = ((count as f64 * JUNCTION_QUANTILE) as usize)
             .min(63)
             .min(count - 1);
@@ -500,8 +518,7 @@ fn junction_pass(
         base + dir * (h - JUNCTION_BIAS_M)
     } else {
         base + dir * (v0 - base).dot(&dir)
-    };
-    (origin, dir)
+    }
 }
 
 /// Whether `q` has at least [`JUNCTION_NEIGHBOURS`] cloud points (itself included, when it
@@ -729,6 +746,95 @@ pub fn lean_towards_up(pose: Pose, up: [f64; 3], share: f64) -> Pose {
         .and_then(|z| z.try_slerp(&up, share, 1e-9))
         .and_then(|z| Pose::from_axes(pose.origin, z.into_inner(), pose.x()))
         .unwrap_or(pose)
+}
+
+/// The points that measure how well the reported stem line's direction is known
+/// ([`lean_in_view`]): within this of the line (laterally), 1-25 mm below the origin.
+const VIEW_BAND_M: f64 = 0.0025;
+const VIEW_BELOW_M: (f64, f64) = (0.001, 0.025);
+/// Least such points for a measure; with fewer, the stem is not leant in view.
+const VIEW_MIN_POINTS: usize = 3;
+
+/// The stem's points near the line of `pose` below its origin ([`VIEW_BAND_M`],
+/// [`VIEW_BELOW_M`]): the variance of the line's direction in the plane through the camera
+/// at `eye` and the line, squared radians (the points' scatter about the line in that plane
+/// over n times their variance along it: the least-squares slope's), and their centroid.
+/// None on fewer than [`VIEW_MIN_POINTS`] or no spread along the line.
+fn in_view_variance(
+    points: &[Point],
+    pose: &Pose,
+    eye: Vector3<f64>,
+) -> Option<(f64, Vector3<f64>)> {
+    let (o, z) = (pose.origin, pose.z());
+    let in_view = (o - eye).cross(&z).try_normalize(1e-12)?.cross(&z);
+    let (mut n, mut s1, mut s2, mut e1, mut e2) = (0usize, 0.0, 0.0, 0.0, 0.0);
+    let mut sum = Vector3::zeros();
+    for p in points {
+        let w = vec3(p) - o;
+        let s = w.dot(&z);
+        let across = w - z * s;
+        if across.norm() < VIEW_BAND_M && (VIEW_BELOW_M.0..VIEW_BELOW_M.1).contains(&-s) {
+            let e = across.dot(&in_view);
+            n += 1;
+            (s1, s2, e1, e2) = (s1 + s, s2 + s * s, e1 + e, e2 + e * e);
+            sum += vec3(p);
+        }
+    }
+    if n < VIEW_MIN_POINTS {
+        return None;
+    }
+    let m = n as f64;
+    let var = |x1: f64, x2: f64| (x2 / m - (x1 / m).powi(2)).max(0.0);
+    let along = var(s1, s2) * m;
+    (along > 1e-12).then(|| (var(e1, e2) / along, sum / m))
+}
+
+/// Leans the reported stem's Z towards `up` within the plane through the camera at `eye` and
+/// the stem line, as far as the cloud leaves that angle unmeasured, and re-places the
+/// bifurcation on the leant line (docs/pose.md step 7d).
+///
+/// A D4xx measures a stem's direction across the image to a pixel, but its slope in depth
+/// only through depth noise several times larger: a short stem's line is mostly wrong in
+/// that plane. With the slope's variance v from `points` ([`in_view_variance`]: the cloud
+/// before the voxel filter, whose scatter it needs) and a prior spread `prior` (radians) of
+/// a shoot's tilt from up in that plane, Z turns by v / (v + prior^2) of the in-plane angle
+/// to up: a short noisy stem far, a long clean one hardly. The origin is then found again
+/// as the reported junction finds it, on the line through the stem points' centroid along
+/// the new Z, from `cloud` (the searched cloud). Unchanged when `prior` is 0, `up` zero, or
+/// fewer than [`VIEW_MIN_POINTS`] stem points lie near the line.
+pub fn lean_in_view(
+    points: &[Point],
+    cloud: &[Point],
+    pose: Pose,
+    eye: [f64; 3],
+    up: [f64; 3],
+    prior: f64,
+    bufs: &mut RefineBuffers,
+) -> Pose {
+    let eye = Vector3::from(eye);
+    let (Some(up), true) = (Vector3::from(up).try_normalize(1e-9), prior > 0.0) else {
+        return pose;
+    };
+    let Some((variance, centroid)) = in_view_variance(points, &pose, eye) else {
+        return pose;
+    };
+    let z = pose.z();
+    // in_view_variance found the plane, so its normal exists.
+    let in_view = (pose.origin - eye).cross(&z).normalize().cross(&z);
+    let angle = up.dot(&in_view).atan2(up.dot(&z));
+    let share = variance / (variance + prior * prior);
+    let z = (z + in_view * (share * angle).tan()).normalize();
+    let base = centroid + z * (pose.origin - centroid).dot(&z);
+    let origin = bifurcation(
+        cloud,
+        base,
+        z,
+        pose.origin,
+        eye,
+        REPORTED_JUNCTION_REACH_M,
+        &mut bufs.heights,
+    );
+    Pose::from_axes(origin, z, pose.x()).unwrap_or(pose)
 }
 
 /// [`lean_towards_up`] for a bud-and-leaf pose ([`from_bud_and_leaf`]): its Z is leant the
@@ -992,5 +1098,72 @@ mod tests {
         let framed = Pose::from_vertices(&leant_vertices).unwrap();
         assert!(framed.z().angle(&leant.z()) < 1e-4);
         assert!(framed.z().angle(&pose.z()) > 1e-3, "v1 moved with Z");
+    }
+    #[test]
+    fn lean_in_view_turns_a_short_noisy_stem_towards_up_in_depth_only() {
+        // A stem 20 degrees off up, its lower end leaning away from the camera at 0.3 m; its
+        // points scatter in depth (within the plane through the camera and the stem).
+        let (o, up) = (Vector3::new(0.01, 0.0, 0.3), Vector3::new(0.0, -1.0, 0.0));
+        let tilt = 20f64.to_radians();
+        let z = Vector3::new(0.0, -tilt.cos(), -tilt.sin());
+        let across = o.cross(&z).normalize();
+        let in_view = across.cross(&z);
+        let stem = |n: usize, step: f64, scatter: f64| -> Vec<Point> {
+            (0..n)
+                .map(|i| {
+                    let side = if i % 2 == 0 { scatter } else { -scatter };
+                    let p = o - z * (0.002 + i as f64 * step) + in_view * side;
+                    p.cast::<f32>().into()
+                })
+                .collect()
+        };
+        let prior = 10f64.to_radians();
+        let lean = |cloud: &[Point], prior: f64, up: Vector3<f64>| {
+            let mut bufs = RefineBuffers::default();
+            let p = Pose::from_axes(o, z, Vector3::x()).unwrap();
+            lean_in_view(cloud, cloud, p, [0.0; 3], up.into(), prior, &mut bufs)
+        };
+        // Six points over 5 mm, 1 mm of depth scatter: the slope's variance is the scatter's
+        // over n times the spread along the line, and Z turns by its share of the 20 degrees.
+        let short = stem(6, 0.001, 0.001);
+        let leant = lean(&short, prior, up);
+        let variance = 1e-6 / (6.0 * (35.0 / 12.0) * 1e-6);
+        let share = variance / (variance + prior * prior);
+        // (Up lies a little off that plane: the in-plane angle to it is not quite 20 degrees.)
+        let to_up = up.dot(&in_view).atan2(up.dot(&z)).abs();
+        let turned = leant.z().angle(&z);
+        assert!(
+            (turned - share * to_up).abs() < 1e-5,
+            "{turned} vs {}",
+            share * to_up
+        );
+        assert!(share > 0.5 && leant.z().angle(&up) < 0.5 * tilt);
+        // Only the slope in depth: Z stays in the plane through the camera and the stem.
+        assert!(leant.z().dot(&across).abs() < 1e-9);
+        // No bud or leaf points: the origin is the old one moved onto the new line, which
+        // turned about the stem points' centroid 4.5 mm below it.
+        let moved = leant.origin - o;
+        assert!(moved.dot(&leant.z()).abs() < 1e-6, "{moved:?}");
+        assert!(
+            (moved.norm() - 0.0045 * turned.sin()).abs() < 1e-5,
+            "{moved:?}"
+        );
+        // 45 points over 22 mm, 0.1 mm of scatter: hardly leant.
+        let long = stem(45, 0.0005, 0.0001);
+        let kept = lean(&long, prior, up).z().angle(&z).to_degrees();
+        assert!(kept < 0.1, "{kept}");
+        // Unchanged without a prior, an up, or three points near the line.
+        assert_eq!(
+            lean(&short, 0.0, up),
+            Pose::from_axes(o, z, Vector3::x()).unwrap()
+        );
+        assert_eq!(
+            lean(&short, prior, Vector3::zeros()),
+            Pose::from_axes(o, z, Vector3::x()).unwrap()
+        );
+        assert_eq!(
+            lean(&short[..2], prior, up),
+            Pose::from_axes(o, z, Vector3::x()).unwrap()
+        );
     }
 }
