@@ -795,13 +795,15 @@ fn in_view_variance(
 ///
 /// A D4xx measures a stem's direction across the image to a pixel, but its slope in depth
 /// only through depth noise several times larger: a short stem's line is mostly wrong in
-/// that plane. With the slope's variance v from `points` ([`in_view_variance`]: the cloud
-/// before the voxel filter, whose scatter it needs) and a prior spread `prior` (radians) of
-/// a shoot's tilt from up in that plane, Z turns by v / (v + prior^2) of the in-plane angle
-/// to up: a short noisy stem far, a long clean one hardly. The origin is then found again
-/// as the reported junction finds it, on the line through the stem points' centroid along
-/// the new Z, from `cloud` (the searched cloud). Unchanged when `prior` is 0, `up` zero, or
-/// fewer than [`VIEW_MIN_POINTS`] stem points lie near the line.
+/// that plane. The stem's points are those of `points` (the cloud before the voxel filter,
+/// whose scatter this needs) within 2.5 mm of the line, 1-25 mm below the origin; v, the
+/// variance of the line's slope in that plane, is their scatter about the line there over
+/// n times their variance along it. With a prior spread `prior` (radians) of a shoot's tilt
+/// from up in that plane, Z turns by v / (v + prior^2) of the in-plane angle to up: a short
+/// noisy stem far, a long clean one hardly. The origin is then found again as
+/// [`reported_junction`] finds it, on the line through the stem points' centroid along the
+/// new Z, from `cloud` (the searched cloud). Unchanged when `prior` is 0, `up` zero, or
+/// fewer than 3 stem points lie near the line.
 pub fn lean_in_view(
     points: &[Point],
     cloud: &[Point],
@@ -822,8 +824,8 @@ pub fn lean_in_view(
     // in_view_variance found the plane, so its normal exists.
     let in_view = (pose.origin - eye).cross(&z).normalize().cross(&z);
     let angle = up.dot(&in_view).atan2(up.dot(&z));
-    let share = variance / (variance + prior * prior);
-    let z = (z + in_view * (share * angle).tan()).normalize();
+    let turn = variance / (variance + prior * prior) * angle;
+    let z = z * turn.cos() + in_view * turn.sin();
     let base = centroid + z * (pose.origin - centroid).dot(&z);
     let origin = bifurcation(
         cloud,
@@ -1099,6 +1101,7 @@ mod tests {
         assert!(framed.z().angle(&leant.z()) < 1e-4);
         assert!(framed.z().angle(&pose.z()) > 1e-3, "v1 moved with Z");
     }
+
     #[test]
     fn lean_in_view_turns_a_short_noisy_stem_towards_up_in_depth_only() {
         // A stem 20 degrees off up, its lower end leaning away from the camera at 0.3 m; its
