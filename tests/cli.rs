@@ -755,3 +755,19 @@ fn replay_of_a_missing_recording_or_bad_output_is_a_clear_error() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("udp:nowhere"));
 }
+
+/// A reader that goes away (`teabud pose .. | head`) ends the command quietly: a broken pipe
+/// is no panic and no error.
+#[test]
+fn a_closed_stdout_ends_a_command_quietly() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let o = Command::new(env!("CARGO_BIN_EXE_teabud"))
+        .args(["pose", "samples/clouds/cloud_00000.ply", "--json"])
+        .stdout(writer)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{:?}: {stderr}", o.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}

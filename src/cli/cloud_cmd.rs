@@ -179,9 +179,9 @@ impl ExtractCmd {
                         "status": "ok", "points": cloud.len(), "stats": stats, "align_ms": align_ms,
                         "repeat": runs.len(), "median_us": times, "median_total_us": total_us,
                     });
-                    println!("{}", serde_json::to_string_pretty(&j)?);
+                    outln!("{}", serde_json::to_string_pretty(&j)?);
                 } else {
-                    println!(
+                    outln!(
                         "box {:?}: {} pixels, {} with depth, nearest dense depth {:.3} m; {} in range, {} after the radius filter, {} clusters, bud cluster {} points ({} given back by colour, {} of a split-off stem{}), {} after the voxel filter",
                         stats.pixels_box,
                         stats.pixels,
@@ -200,7 +200,7 @@ impl ExtractCmd {
                         },
                         cloud.len()
                     );
-                    println!(
+                    outln!(
                         "time (median of {}): {:.0} us (passthrough {:.0}, radius {:.0}, dbscan {:.0}, choice {:.0}, voxel {:.0}){}",
                         runs.len(),
                         total_us,
@@ -219,12 +219,12 @@ impl ExtractCmd {
             }
             Err(reason) => {
                 if self.json {
-                    println!(
+                    outln!(
                         "{}",
                         serde_json::json!({"status": "no_cloud", "reason": reason.to_string()})
                     );
                 } else {
-                    println!("no cloud: {reason}");
+                    outln!("no cloud: {reason}");
                 }
             }
         }
@@ -333,7 +333,7 @@ impl RadiusCmd {
         let (mut keep, mut out) = (Vec::new(), Vec::new());
         RadiusFilter::new().filter(&points, self.radius, self.min_points, &mut keep, &mut out);
         ply::write(&self.output, &out, None, WriteFormat::BinaryLe)?;
-        println!("kept {} of {} points", out.len(), points.len());
+        outln!("kept {} of {} points", out.len(), points.len());
         Ok(ExitCode::SUCCESS)
     }
 }
@@ -353,7 +353,7 @@ impl DbscanCmd {
         w.flush()
             .with_context(|| format!("cannot write {}", self.labels.display()))?;
         let noise = labels.iter().filter(|&&l| l == NOISE).count();
-        println!(
+        outln!(
             "{clusters} clusters, {noise} noise points of {}",
             points.len()
         );
@@ -371,12 +371,15 @@ impl VoxelCmd {
         let mut filter = VoxelFilter::new();
         if self.max_points == 0 {
             filter.filter(&points, self.size, &mut out);
-            println!("kept {} of {} points", out.len(), points.len());
+            outln!("kept {} of {} points", out.len(), points.len());
         } else {
             let o = filter.filter_capped(&points, self.size, self.max_points, &mut out);
-            println!(
+            outln!(
                 "kept {} of {} points (cell {:?} m after {} growth rounds)",
-                o.points_out, o.points_in, o.cell, o.growth_rounds
+                o.points_out,
+                o.points_in,
+                o.cell,
+                o.growth_rounds
             );
         }
         ply::write(&self.output, &out, None, WriteFormat::BinaryLe)?;

@@ -146,10 +146,10 @@ impl DetectCmd {
             if let Some(t) = timing {
                 doc["timing"] = t;
             }
-            println!("{doc}");
+            outln!("{doc}");
         } else {
             let m = detector.model();
-            println!(
+            outln!(
                 "{}: {:?} output, {} classes, input {}x{}; {} detections",
                 self.model.display(),
                 m.output_shape().layout,
@@ -159,7 +159,7 @@ impl DetectCmd {
                 dets.len()
             );
             for d in &dets {
-                println!(
+                outln!(
                     "{:>12} {:.3} [{:.1}, {:.1}, {:.1}, {:.1}]",
                     name(d.class_id),
                     d.score,

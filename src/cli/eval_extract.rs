@@ -145,9 +145,9 @@ impl EvalExtractCmd {
             ideal: summarise("ideal", &ideal_trials),
         };
         if self.json {
-            println!("{}", serde_json::to_string_pretty(&report)?);
+            outln!("{}", serde_json::to_string_pretty(&report)?);
         } else {
-            println!(
+            outln!(
                 "{} scenes (seed {}, noise {} mm, {} box): {} clouds extracted, no cloud: {:?}",
                 report.scenes,
                 self.seed,
@@ -160,21 +160,25 @@ impl EvalExtractCmd {
                 report.extracted,
                 report.no_cloud
             );
-            println!(
+            outln!(
                 "cluster precision {:.1} %, recall {:.1} %; points in range median {}, cluster median {}",
                 100.0 * report.precision_mean,
                 100.0 * report.recall_mean,
                 report.points_in_range_median,
                 report.cluster_points_median
             );
-            println!(
+            outln!(
                 "extraction time median {:.2} ms, p99 {:.2} ms",
-                report.extract_ms.0, report.extract_ms.1
+                report.extract_ms.0,
+                report.extract_ms.1
             );
             for s in [&report.pose, &report.ideal] {
-                println!(
+                outln!(
                     "pose from {:9} cloud: {:5.1} % correct, Z median {:.1} deg, origin median {:.1} mm",
-                    s.method, s.correct_pct, s.z_deg.0, s.origin_mm.0
+                    s.method,
+                    s.correct_pct,
+                    s.z_deg.0,
+                    s.origin_mm.0
                 );
             }
         }

@@ -138,11 +138,11 @@ impl EvalPoseCmd {
             std::fs::write(p, lines).with_context(|| format!("writing {}", p.display()))?;
         }
         if self.json {
-            println!("{}", serde_json::to_string_pretty(&summaries)?);
+            outln!("{}", serde_json::to_string_pretty(&summaries)?);
             return Ok(ExitCode::SUCCESS);
         }
-        println!("{} clouds from {}", clouds.len(), self.dir.display());
-        println!(
+        outln!("{} clouds from {}", clouds.len(), self.dir.display());
+        outln!(
             "{:<16} {:>8} {:>15} {:>17} {:>10} {:>7} {:>15} {:>7} {:>5}",
             "method",
             "correct",
@@ -155,7 +155,7 @@ impl EvalPoseCmd {
             "cut"
         );
         for s in &summaries {
-            println!(
+            outln!(
                 "{:<16} {:>7.1}% {:>7.2} /{:>6.2} {:>8.2} /{:>7.2} {:>10.2} {:>6.0}% {:>7.3} /{:>6.3} {:>7.0} {:>5}",
                 s.method,
                 s.correct_pct,
@@ -171,7 +171,7 @@ impl EvalPoseCmd {
                 s.truncated
             );
         }
-        println!(
+        outln!(
             "correct: Z error <= 15 deg and origin error <= 5 mm; failed estimates count as wrong; \
              X side: share of the correct poses whose X (bud-leaf plane normal) points to the true side"
         );

@@ -61,25 +61,30 @@ impl EvalSceneCmd {
             &pose,
         );
         if self.json {
-            println!("{}", serde_json::to_string_pretty(&r)?);
+            outln!("{}", serde_json::to_string_pretty(&r)?);
         } else {
-            println!(
+            outln!(
                 "{} buds (visible >= {}, 0.2-0.6 m), {} without a cloud",
-                r.buds, self.min_visible, r.no_cloud
+                r.buds,
+                self.min_visible,
+                r.no_cloud
             );
             for s in [&r.rendered, &r.cut.own_only, &r.ideal, &r.generated] {
-                println!(
+                outln!(
                     "{:34} {:5.1} % correct, Z median {:.1} deg, origin median {:.1} mm",
-                    s.method, s.correct_pct, s.z_deg.0, s.origin_mm.0
+                    s.method,
+                    s.correct_pct,
+                    s.z_deg.0,
+                    s.origin_mm.0
                 );
             }
-            println!(
+            outln!(
                 "difference to the generator: {:+.1} points cut with the true boxes, {:+.1} points cut perfectly",
                 r.rendered.correct_pct - r.generated.correct_pct,
                 r.ideal.correct_pct - r.generated.correct_pct
             );
             let c = &r.cut;
-            println!(
+            outln!(
                 "the cut: {} of {} cuts hold another shoot's points, {} an older leaf's; \
                  wrong but right on their own points alone: {} with another shoot, {} with an \
                  older leaf; {:.1} % of a bud's measured points missed (mean)",

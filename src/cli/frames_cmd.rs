@@ -87,31 +87,48 @@ impl InfoCmd {
                 "depth_frames": depth_frames, "color_frames": colour_stamps.len(), "duration_s": duration_s,
                 "error": error,
             });
-            println!("{}", serde_json::to_string_pretty(&j)?);
+            outln!("{}", serde_json::to_string_pretty(&j)?);
         } else {
-            println!("{} ({} recording)", self.path.display(), info.kind);
+            outln!("{} ({} recording)", self.path.display(), info.kind);
             let d = &info.depth;
-            println!(
+            outln!(
                 "depth  {}x{}  fx {} fy {} ppx {} ppy {}  {:?} {:?}  scale {} m",
-                d.width, d.height, d.fx, d.fy, d.ppx, d.ppy, d.model, d.coeffs, info.depth_scale
+                d.width,
+                d.height,
+                d.fx,
+                d.fy,
+                d.ppx,
+                d.ppy,
+                d.model,
+                d.coeffs,
+                info.depth_scale
             );
             match &info.color {
-                Some(c) => println!(
+                Some(c) => outln!(
                     "colour {}x{}  fx {} fy {} ppx {} ppy {}  {:?} {:?}",
-                    c.width, c.height, c.fx, c.fy, c.ppx, c.ppy, c.model, c.coeffs
+                    c.width,
+                    c.height,
+                    c.fx,
+                    c.fy,
+                    c.ppx,
+                    c.ppy,
+                    c.model,
+                    c.coeffs
                 ),
-                None => println!("colour none"),
+                None => outln!("colour none"),
             }
-            println!(
+            outln!(
                 "depth to colour: rotation (column-major) {:?}, translation {:?} m; aligned: {}",
-                info.depth_to_color.rotation, info.depth_to_color.translation, info.aligned
+                info.depth_to_color.rotation,
+                info.depth_to_color.translation,
+                info.aligned
             );
-            println!(
+            outln!(
                 "{depth_frames} depth frames, {} colour frames, {duration_s:.3} s",
                 colour_stamps.len()
             );
             if let Some(e) = &error {
-                println!("stopped early: {e}");
+                outln!("stopped early: {e}");
             }
         }
         Ok(if error.is_some() {

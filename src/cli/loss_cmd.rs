@@ -38,19 +38,23 @@ impl LossCmd {
         }
         let l = loss(&cloud.points, &verts).context("--vertices")?;
         if self.json {
-            println!("{}", serde_json::to_string(&l)?);
+            outln!("{}", serde_json::to_string(&l)?);
         } else {
-            println!("total {:.9}", l.total);
-            println!("ls    {:.9}", l.ls);
-            println!("lv    {:.9}", l.lv);
-            println!("le    {:.9}", l.le);
-            println!(
+            outln!("total {:.9}", l.total);
+            outln!("ls    {:.9}", l.ls);
+            outln!("lv    {:.9}", l.lv);
+            outln!("le    {:.9}", l.le);
+            outln!(
                 "eta   {} (angle {}, length {})",
-                l.eta, l.eta_angle, l.eta_length
+                l.eta,
+                l.eta_angle,
+                l.eta_length
             );
-            println!(
+            outln!(
                 "sets  vertices {:?}, edges {:?} of {} points",
-                l.vertex_sets, l.edge_sets, l.points
+                l.vertex_sets,
+                l.edge_sets,
+                l.points
             );
         }
         Ok(ExitCode::SUCCESS)

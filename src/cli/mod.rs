@@ -1,6 +1,15 @@
 //! Subcommands. Each parses its arguments, calls the library and prints; errors carry
 //! context naming the file and what failed.
 
+/// `println!` that returns the write's error instead of panicking: a reader that goes away
+/// (`teabud pose .. | head`) is a broken pipe, which `main` ends quietly on.
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        writeln!(std::io::stdout(), $($arg)*)?
+    }};
+}
+
 mod cloud_cmd;
 mod detect_cmd;
 mod draw;

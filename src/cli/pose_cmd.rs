@@ -101,25 +101,25 @@ impl PoseCmd {
             .with_context(|| format!("writing {}", out.display()))?;
         }
         if self.json {
-            println!("{}", estimate_json(&est, self.method));
+            outln!("{}", estimate_json(&est, self.method));
             return Ok(ExitCode::SUCCESS);
         }
         let o = est.pose.origin * 1e3;
         let z = est.pose.z();
         let x = est.pose.x();
         let pp = est.picking_point * 1e3;
-        println!(
+        outln!(
             "cloud       {} ({} points, {} used)",
             self.cloud.display(),
             est.points_in,
             est.points_used
         );
-        println!("origin      [{:.1}, {:.1}, {:.1}] mm", o.x, o.y, o.z);
-        println!("Z (growth)  [{:.3}, {:.3}, {:.3}]", z.x, z.y, z.z);
-        println!("X (normal)  [{:.3}, {:.3}, {:.3}]", x.x, x.y, x.z);
-        println!("picking     [{:.1}, {:.1}, {:.1}] mm", pp.x, pp.y, pp.z);
+        outln!("origin      [{:.1}, {:.1}, {:.1}] mm", o.x, o.y, o.z);
+        outln!("Z (growth)  [{:.3}, {:.3}, {:.3}]", z.x, z.y, z.z);
+        outln!("X (normal)  [{:.3}, {:.3}, {:.3}]", x.x, x.y, x.z);
+        outln!("picking     [{:.1}, {:.1}, {:.1}] mm", pp.x, pp.y, pp.z);
         if let Some(l) = est.loss {
-            println!(
+            outln!(
                 "search      loss {:.6}, {} iterations in {} searches, {:?}{}",
                 l,
                 est.iterations,
@@ -128,7 +128,7 @@ impl PoseCmd {
                 if est.truncated { " (cut short)" } else { "" }
             );
         }
-        println!("time        {:.3} ms", est.elapsed.as_secs_f64() * 1e3);
+        outln!("time        {:.3} ms", est.elapsed.as_secs_f64() * 1e3);
         Ok(ExitCode::SUCCESS)
     }
 }

@@ -358,7 +358,7 @@ impl EvalReplayCmd {
             eprintln!("{n} matched clouds and their truth: {}", dir.display());
         }
         if self.json {
-            println!(
+            outln!(
                 "{}",
                 serde_json::to_string_pretty(&serde_json::json!({
                     "precision": score.precision, "recall": score.recall,
@@ -366,25 +366,29 @@ impl EvalReplayCmd {
                 }))?
             );
         } else {
-            println!(
+            outln!(
                 "{} frames, {} true buds, {} detections, {} matched (IoU >= 0.5)",
-                score.frames, score.truth_buds, score.detections, score.matched
+                score.frames,
+                score.truth_buds,
+                score.detections,
+                score.matched
             );
-            println!(
+            outln!(
                 "precision {:.3}  recall {:.3}  correct poses {:.1} % of matched ({:.1} % of all true buds)",
                 score.precision,
                 score.recall,
                 100.0 * score.pose_correct_rate,
                 100.0 * score.pose_correct_of_truth
             );
-            println!(
+            outln!(
                 "matched poses: origin error median {:.2} mm, Z error median {:.2} deg",
-                score.origin_mm_median, score.z_deg_median
+                score.origin_mm_median,
+                score.z_deg_median
             );
             if let Some(m) = &score.misses {
-                println!("the matched buds' poses, by what their cloud holds (--breakdown):");
+                outln!("the matched buds' poses, by what their cloud holds (--breakdown):");
                 for (label, n) in m.rows() {
-                    println!("  {n:5}  {label}");
+                    outln!("  {n:5}  {label}");
                 }
             }
             print_summary(&summary);
