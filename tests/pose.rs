@@ -512,7 +512,7 @@ fn a_stem_far_from_a_measured_up_gives_way_to_the_bud_and_the_leaf() {
     let up = nalgebra::Vector3::from(f.up);
     // Without the rule (180 degrees, or an up that is only a guess) the leaf's edge stays
     // the stem: Z far from up and from the truth (with a measured up, the leans of steps 7c
-    // and 7d take it from 99 to 50 degrees off up, still 57 off the truth).
+    // and 7d bring it to 50 degrees from up, still 57 off the truth).
     for plain in [
         PoseParams {
             max_stem_tilt: std::f64::consts::PI,
@@ -537,4 +537,27 @@ fn a_stem_far_from_a_measured_up_gives_way_to_the_bud_and_the_leaf() {
         ..measured
     };
     assert!(!e.estimate(&f.points, &loose).unwrap().stem_hidden);
+}
+
+/// A detector's cut from the sample with a short stem (`tests/fixtures/pose/view_lean.json`,
+/// see its `what`): the fitted line is right in the image and wrong in depth; leant in view
+/// towards the measured up, with its bifurcation found again, the pose is right.
+#[test]
+fn a_short_stem_leant_in_view_gives_the_right_pose() {
+    let (f, truth, params) = rendered_cut(include_str!("fixtures/pose/view_lean.json"));
+    let measured = PoseParams {
+        up_measured: true,
+        ..params
+    };
+    let mut e = PoseEstimator::new();
+    let off = PoseParams {
+        view_prior: 0.0,
+        ..measured
+    };
+    let before = Deviation::between(&e.estimate(&f.points, &off).unwrap().pose, &truth);
+    assert!(before.z_deg > 15.0 && before.origin_m > 0.005, "{before:?}");
+    let est = e.estimate(&f.points, &measured).unwrap();
+    let after = Deviation::between(&est.pose, &truth);
+    assert!(!est.stem_hidden && after.correct(), "{after:?}");
+    assert!(after.z_deg < before.z_deg - 5.0, "{after:?}");
 }
