@@ -756,17 +756,17 @@ const VIEW_BELOW_M: (f64, f64) = (0.001, 0.025);
 const VIEW_MIN_POINTS: usize = 3;
 
 /// The stem's points near the line of `pose` below its origin ([`VIEW_BAND_M`],
-/// [`VIEW_BELOW_M`]): the variance of the line's direction in the plane through the camera
-/// at `eye` and the line, squared radians (the points' scatter about the line in that plane
-/// over n times their variance along it: the least-squares slope's), and their centroid.
-/// None on fewer than [`VIEW_MIN_POINTS`] or no spread along the line.
+/// [`VIEW_BELOW_M`]): the variance of the line's direction along `in_view` (the unit normal
+/// to Z in the plane through the camera and the line), squared radians (the points' scatter
+/// about the line along it over n times their variance along the line: the least-squares
+/// slope's), and their centroid. None on fewer than [`VIEW_MIN_POINTS`] or no spread along
+/// the line.
 fn in_view_variance(
     points: &[Point],
     pose: &Pose,
-    eye: Vector3<f64>,
+    in_view: Vector3<f64>,
 ) -> Option<(f64, Vector3<f64>)> {
     let (o, z) = (pose.origin, pose.z());
-    let in_view = (o - eye).cross(&z).try_normalize(1e-12)?.cross(&z);
     let (mut n, mut s1, mut s2, mut e1, mut e2) = (0usize, 0.0, 0.0, 0.0, 0.0);
     let mut sum = Vector3::zeros();
     for p in points {
@@ -817,12 +817,14 @@ pub fn lean_in_view(
     let (Some(up), true) = (Vector3::from(up).try_normalize(1e-9), prior > 0.0) else {
         return pose;
     };
-    let Some((variance, centroid)) = in_view_variance(points, &pose, eye) else {
+    let z = pose.z();
+    let Some(across) = (pose.origin - eye).cross(&z).try_normalize(1e-12) else {
         return pose;
     };
-    let z = pose.z();
-    // in_view_variance found the plane, so its normal exists.
-    let in_view = (pose.origin - eye).cross(&z).normalize().cross(&z);
+    let in_view = across.cross(&z);
+    let Some((variance, centroid)) = in_view_variance(points, &pose, in_view) else {
+        return pose;
+    };
     let angle = up.dot(&in_view).atan2(up.dot(&z));
     let turn = variance / (variance + prior * prior) * angle;
     let z = z * turn.cos() + in_view * turn.sin();
