@@ -1,9 +1,12 @@
 #!/usr/bin/env python3
 """Train and export teabud's detectors (run by hand; PyTorch and training stay out of CI).
 
-    python models/train.py real OUT_DIR            # tea-shoot polygons -> YOLO boxes, split by source
+    python models/train.py real OUT_DIR [--select-share 0.1] [--polygons]   # tea-shoot, split by source
+    python models/train.py synth SIM_DIR OUT_DIR   # domain-randomized copy of `teabud synth dataset`
+    python models/train.py mix OUT_DIR --real REAL_DIR --synth SYNTH_DIR   # both, one data.yaml
     python models/train.py fit --cfg models/yolov5n-cam-bifpn-ghost.yaml --data DIR/data.yaml \
         --name NAME [--epochs 60] [--img 320] [--batch 16] [--nbs 64] [--project RUNS]
+        # resumes PROJECT/NAME/weights/last.pt when it exists (stopped runs go on), --restart not to
     python models/train.py export RUNS/NAME/weights/best.pt models/NAME.onnx --img 288 352 --names shoot
 
 From scratch: no downloaded weights (``weights=''``), the yolov5 PyPI package's trainer on the
@@ -34,17 +37,27 @@ sys.path.insert(0, str(HERE))
 TEA_SHOOT = HERE.parent.parent / "shared" / "datasets" / "tea-shoot" / "train"
 
 
-def prepare_real(out, val_share=0.2, seed=0):
+def prepare_real(out, val_share=0.2, select_share=0.0, polygons=False, seed=0):
     """Polygons -> boxes (polygon extents), one class ``shoot`` (the set's four classes are not
-    documented); the augmented copies of one source crop stay on one side of the split."""
+    documented); the augmented copies of one source crop stay on one side of the split.
+
+    The validation split (``val``, ``tests/fixtures/tea_shoot_val.txt``) is the same whatever
+    the other options: it is what numbers are reported on. ``select_share`` of the sources
+    go to ``select`` instead of ``train``: the split the trainer picks its best epoch on, so
+    that the reported split plays no part in training. ``polygons`` keeps each shoot's
+    polygon (clipped to the image) instead of its box: the trainer then rotates and scales
+    the outline, not the box, and its copy-paste augmentation cuts shoots out along it."""
     out = Path(out)
     images = sorted((TEA_SHOOT / "images").glob("*.jpg"))
     sources = sorted({p.name.split(".rf.")[0] for p in images})
     random.Random(seed).shuffle(sources)
-    val = set(sources[: round(len(sources) * val_share)])
-    counts = {"train": [0, 0], "val": [0, 0]}
+    n_val = round(len(sources) * val_share)
+    val = set(sources[:n_val])
+    select = set(sources[n_val : n_val + round(len(sources) * select_share)])
+    counts = {"train": [0, 0], "select": [0, 0], "val": [0, 0]}
     for p in images:
-        split = "val" if p.name.split(".rf.")[0] in val else "train"
+        source = p.name.split(".rf.")[0]
+        split = "val" if source in val else "select" if source in select else "train"
         (out / "images" / split).mkdir(parents=True, exist_ok=True)
         (out / "labels" / split).mkdir(parents=True, exist_ok=True)
         shutil.copyfile(p, out / "images" / split / p.name)
@@ -53,20 +66,109 @@ def prepare_real(out, val_share=0.2, seed=0):
             v = row.split()
             if len(v) < 7:
                 continue
-            xs = [float(x) for x in v[1::2]]
-            ys = [float(y) for y in v[2::2]]
-            x0, x1 = max(min(xs), 0.0), min(max(xs), 1.0)
-            y0, y1 = max(min(ys), 0.0), min(max(ys), 1.0)
+            xs = [min(max(float(x), 0.0), 1.0) for x in v[1::2]]
+            ys = [min(max(float(y), 0.0), 1.0) for y in v[2::2]]
+            x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
             if x1 - x0 <= 0 or y1 - y0 <= 0:
                 continue
-            lines.append(f"0 {(x0 + x1) / 2:.6f} {(y0 + y1) / 2:.6f} {x1 - x0:.6f} {y1 - y0:.6f}")
+            if polygons:
+                lines.append("0 " + " ".join(f"{x:.6f} {y:.6f}" for x, y in zip(xs, ys)))
+            else:
+                lines.append(f"0 {(x0 + x1) / 2:.6f} {(y0 + y1) / 2:.6f} {x1 - x0:.6f} {y1 - y0:.6f}")
         (out / "labels" / split / (p.stem + ".txt")).write_text("\n".join(lines) + "\n")
         counts[split][0] += 1
         counts[split][1] += len(lines)
+    sel = "images/select" if select else "images/val"
     (out / "data.yaml").write_text(
-        f"path: {out.resolve()}\ntrain: images/train\nval: images/val\nnc: 1\nnames: ['shoot']\n"
+        f"path: {out.resolve()}\ntrain: images/train\nval: {sel}\ntest: images/val\nnc: 1\nnames: ['shoot']\n"
     )
-    print(f"{len(sources)} sources, {len(val)} in val; images/boxes: train {counts['train']}, val {counts['val']}")
+    print(f"{len(sources)} sources, {len(val)} in val, {len(select)} in select; images/boxes: {counts}")
+
+
+def randomize_synth(sim, out, seed=0):
+    """Domain randomization of a ``teabud synth dataset`` output: each frame once, with a
+    camera and a light drawn per frame, so that the renderer's own colours and its clean
+    look are no cue. Per frame: a hue turn (+-0.08 of the wheel), saturation x0.5-1.4, a
+    white balance (each channel x0.85-1.15), exposure x0.55-1.6 with a gamma 0.7-1.4, a
+    vignette, a defocus blur (sigma 0-1.6 px) or a motion blur (3-9 px), sensor noise
+    (sigma 0-10 grey levels, shot-like: more in bright pixels), and a JPEG round trip at
+    quality 35-95. Boxes are written as four-corner polygons, so that every training label
+    has an outline (the trainer's copy-paste needs one per label)."""
+    import numpy as np
+    from PIL import Image, ImageFilter
+
+    sim, out = Path(sim), Path(out)
+    rng = np.random.default_rng(seed)
+    n = 0
+    for split in ("train", "val"):
+        src = sim / "images" / split
+        if not src.is_dir():
+            continue
+        (out / "images" / split).mkdir(parents=True, exist_ok=True)
+        (out / "labels" / split).mkdir(parents=True, exist_ok=True)
+        for p in sorted(src.glob("*.png")):
+            im = Image.open(p).convert("HSV")
+            hsv = np.asarray(im).astype(np.float32)
+            hsv[..., 0] = (hsv[..., 0] + rng.uniform(-0.08, 0.08) * 255) % 255
+            hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(0.5, 1.4), 0, 255)
+            rgb = np.asarray(Image.fromarray(hsv.astype(np.uint8), "HSV").convert("RGB")).astype(np.float32) / 255
+            rgb *= rng.uniform(0.85, 1.15, size=3)
+            rgb = np.clip(rgb * rng.uniform(0.55, 1.6), 0, 1) ** rng.uniform(0.7, 1.4)
+            h, w = rgb.shape[:2]
+            yy, xx = np.mgrid[0:h, 0:w]
+            r2 = ((xx - w / 2) / (w / 2)) ** 2 + ((yy - h / 2) / (h / 2)) ** 2
+            rgb *= (1 - rng.uniform(0, 0.35) * r2 / 2)[..., None]
+            img = Image.fromarray((np.clip(rgb, 0, 1) * 255).astype(np.uint8))
+            blur = rng.random()
+            if blur < 0.4:
+                img = img.filter(ImageFilter.GaussianBlur(rng.uniform(0.3, 1.6)))
+            elif blur < 0.6:
+                k = int(rng.integers(3, 10))
+                kernel = np.zeros((k, k))
+                kernel[k // 2] = 1
+                angle = rng.uniform(0, 180)
+                kimg = Image.fromarray((kernel * 255).astype(np.uint8)).rotate(angle)
+                kk = np.asarray(kimg).astype(np.float32)
+                kk /= max(kk.sum(), 1e-6)
+                a = np.asarray(img).astype(np.float32)
+                pad = k // 2
+                ap = np.pad(a, ((pad, pad), (pad, pad), (0, 0)), mode="edge")
+                acc = np.zeros_like(a)
+                for dy in range(k):
+                    for dx in range(k):
+                        if kk[dy, dx] > 0:
+                            acc += kk[dy, dx] * ap[dy : dy + h, dx : dx + w]
+                img = Image.fromarray(np.clip(acc, 0, 255).astype(np.uint8))
+            a = np.asarray(img).astype(np.float32)
+            sigma = rng.uniform(0, 10)
+            a += rng.normal(0, 1, a.shape) * sigma * np.sqrt(0.3 + a / 255)
+            img = Image.fromarray(np.clip(a, 0, 255).astype(np.uint8))
+            dst = out / "images" / split / (p.stem + ".jpg")
+            img.save(dst, quality=int(rng.integers(35, 96)))
+            lines = []
+            for row in (sim / "labels" / split / (p.stem + ".txt")).read_text().split("\n"):
+                v = row.split()
+                if len(v) != 5:
+                    continue
+                cx, cy, bw, bh = (float(x) for x in v[1:])
+                x0, y0, x1, y1 = cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2
+                lines.append(f"0 {x0:.6f} {y0:.6f} {x1:.6f} {y0:.6f} {x1:.6f} {y1:.6f} {x0:.6f} {y1:.6f}")
+            (out / "labels" / split / (p.stem + ".txt")).write_text("\n".join(lines) + "\n")
+            n += 1
+    print(f"{n} randomized frames in {out}")
+
+
+def mix(out, real, synth):
+    """A data.yaml training on the real photos and the randomized synthetic frames together,
+    picking its best epoch on the real photos' ``select`` split; ``test`` is the real ``val``
+    split the numbers are reported on."""
+    real, synth, out = Path(real).resolve(), Path(synth).resolve(), Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "data.yaml").write_text(
+        f"train: [{real}/images/train, {synth}/images/train]\nval: {real}/images/select\n"
+        f"test: {real}/images/val\nnc: 1\nnames: ['shoot']\n"
+    )
+    print(out / "data.yaml")
 
 
 def offline_font():
@@ -99,6 +201,13 @@ def fit(a):
         freeze_batchnorm()
     train = trainer(a.nbs)
     torch.set_num_threads(a.threads)
+    last = Path(a.project) / a.name / "weights" / "last.pt"
+    if last.exists() and not a.restart:
+        # Resume where the run stopped: the optimizer, EMA and schedule come from last.pt,
+        # the options from the run's opt.yaml.
+        print(f"resuming {last}")
+        train.run(resume=str(last), workers=a.workers)
+        return
     train.run(
         cfg=str(Path(a.cfg).resolve()), data=str(Path(a.data).resolve()), hyp=str(Path(a.hyp).resolve()),
         weights=a.weights, epochs=a.epochs, batch_size=a.batch, imgsz=a.img, device="cpu", workers=a.workers,
@@ -173,6 +282,17 @@ def main():
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("real")
     r.add_argument("out")
+    r.add_argument("--select-share", type=float, default=0.0,
+                   help="share of the source crops held out of training to pick the best epoch on")
+    r.add_argument("--polygons", action="store_true", help="keep the polygons (copy-paste, rotation)")
+    y = sub.add_parser("synth")
+    y.add_argument("sim", help="a `teabud synth dataset` directory")
+    y.add_argument("out")
+    y.add_argument("--seed", type=int, default=0)
+    m = sub.add_parser("mix")
+    m.add_argument("out")
+    m.add_argument("--real", required=True)
+    m.add_argument("--synth", required=True)
     f = sub.add_parser("fit")
     f.add_argument("--cfg", required=True)
     f.add_argument("--data", required=True)
@@ -190,6 +310,8 @@ def main():
     f.add_argument("--frozen-bn", action="store_true",
                    help="BatchNorm statistics fixed (fine-tuning a checkpoint from from_onnx.py)")
     f.add_argument("--project", default=str(Path.home() / ".cache" / "teabud" / "runs"))
+    f.add_argument("--restart", action="store_true",
+                   help="start afresh even if PROJECT/NAME/weights/last.pt exists (default: resume it)")
     e = sub.add_parser("export")
     e.add_argument("weights")
     e.add_argument("out")
@@ -198,7 +320,11 @@ def main():
     e.add_argument("--names", default="")
     a = p.parse_args()
     if a.cmd == "real":
-        prepare_real(a.out)
+        prepare_real(a.out, select_share=a.select_share, polygons=a.polygons)
+    elif a.cmd == "synth":
+        randomize_synth(a.sim, a.out, a.seed)
+    elif a.cmd == "mix":
+        mix(a.out, a.real, a.synth)
     elif a.cmd == "fit":
         fit(a)
     else:

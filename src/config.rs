@@ -15,6 +15,7 @@ use crate::cloud::extract::ExtractParams;
 use crate::detect::DecodeParams;
 use crate::pose::init::Init;
 use crate::pose::refine::Refine;
+use crate::pose::verify::VerifyParams;
 use crate::pose::{Denoise, Method, PoseParams};
 
 /// The default configuration file, every field with its default and what it does
@@ -31,6 +32,8 @@ pub struct Config {
     pub extract: ExtractParams,
     /// Pose estimation of each bud's cloud.
     pub pose: PoseConfig,
+    /// Which detections are picking targets: the geometric checks of each fitted pose.
+    pub verify: VerifyParams,
     /// Time budgets per stage.
     pub budget: BudgetConfig,
     /// Threads, queues and the drop policy.
@@ -546,6 +549,7 @@ impl Config {
         if let Err(e) = self.pose.params(std::time::Duration::ZERO).validate() {
             bad.push(format!("pose: {e}"));
         }
+        bad.extend(self.verify.validate().iter().map(|e| e.to_string()));
         let b = &self.budget;
         for (name, v) in [
             ("detect_ms", b.detect_ms),

@@ -771,3 +771,126 @@ fn a_closed_stdout_ends_a_command_quietly() {
     assert!(o.status.success(), "{:?}: {stderr}", o.status);
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
+
+/// `eval-detect` on two frames of the sample labelled with the model's own detections
+/// (score >= 0.5): known answers, as the labels are moved or added to.
+#[test]
+fn eval_detect_gives_the_known_answers() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let model = root.join("models/yolov5n-cbg-sim-352x288.onnx");
+    let model = model.to_str().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (images, labels) = (dir.path().join("images"), dir.path().join("labels"));
+    std::fs::create_dir_all(&images).unwrap();
+    std::fs::create_dir_all(&labels).unwrap();
+    let (w, h) = (640.0, 480.0);
+    let mut frames = Vec::new();
+    for name in ["000000", "000002"] {
+        let src = root.join(format!("samples/field/{name}.color.png"));
+        std::fs::copy(&src, images.join(format!("{name}.png"))).unwrap();
+        let v = json(&teabud(&[
+            "detect",
+            model,
+            src.to_str().unwrap(),
+            "--conf",
+            "0.5",
+            "--iou",
+            "0.6",
+            "--json",
+        ]));
+        let boxes: Vec<[f64; 4]> = v["detections"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| {
+                let b = d["box"].as_array().unwrap();
+                [0, 1, 2, 3].map(|i| b[i].as_f64().unwrap())
+            })
+            .collect();
+        assert!(boxes.len() >= 3, "{name}: {} detections", boxes.len());
+        frames.push((name, boxes));
+    }
+    // Labels from boxes shrunk about their centre to `scale` of their sides; every other one written as
+    // its outline (a polygon), the rest as `cx cy w h`; `extra` adds a shoot where nothing
+    // was detected.
+    let write = |scale: f64, extra: bool| {
+        let mut n = 0;
+        for (name, boxes) in &frames {
+            let mut text = String::new();
+            for (i, b) in boxes.iter().enumerate() {
+                let (dx, dy) = (
+                    (1.0 - scale) / 2.0 * (b[2] - b[0]),
+                    (1.0 - scale) / 2.0 * (b[3] - b[1]),
+                );
+                let [x0, y0, x1, y1] = [
+                    (b[0] + dx) / w,
+                    (b[1] + dy) / h,
+                    (b[2] - dx) / w,
+                    (b[3] - dy) / h,
+                ];
+                if i % 2 == 0 {
+                    text += &format!(
+                        "0 {:.6} {:.6} {:.6} {:.6}\n",
+                        (x0 + x1) / 2.0,
+                        (y0 + y1) / 2.0,
+                        x1 - x0,
+                        y1 - y0
+                    );
+                } else {
+                    text += &format!(
+                        "0 {x0:.6} {y0:.6} {x1:.6} {y0:.6} {x1:.6} {y1:.6} {x0:.6} {y1:.6}\n"
+                    );
+                }
+                n += 1;
+            }
+            if extra {
+                text += "0 0.01 0.01 0.01 0.01\n";
+                n += 1;
+            }
+            std::fs::write(labels.join(format!("{name}.txt")), text).unwrap();
+        }
+        n
+    };
+    let eval = || {
+        let v = json(&teabud(&[
+            "eval-detect",
+            model,
+            images.to_str().unwrap(),
+            labels.to_str().unwrap(),
+            "--conf",
+            "0.5",
+            "--json",
+        ]));
+        let a = v["agnostic"].clone();
+        let f = |k: &str| a[k].as_f64().unwrap();
+        (
+            f("precision"),
+            f("recall"),
+            f("map50"),
+            f("map50_95"),
+            a["labels"].as_u64().unwrap(),
+        )
+    };
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
+    // The detections themselves: P and R 1, AP the trainer's perfect 0.995 (its 101-point
+    // curve ends at precision 0 at recall 1, so the last step counts half).
+    let perfect = 0.995;
+    let n = write(1.0, false);
+    let (p, r, m50, m, labels_seen) = eval();
+    assert_eq!(labels_seen, n as u64);
+    assert!(
+        close(p, 1.0) && close(r, 1.0) && close(m50, perfect) && close(m, perfect),
+        "{p} {r} {m50} {m}"
+    );
+    // Shrunk to 0.7874 of their sides: IoU 0.7874^2 = 0.62, a hit at 0.50, 0.55 and 0.60
+    // only, so mAP50-95 = 3 / 10 of it.
+    write(0.7874, false);
+    let (_, _, m50, m, _) = eval();
+    assert!(close(m50, perfect) && close(m, 0.3 * perfect), "{m50} {m}");
+    // One shoot per image that nothing found: recall n / (n + 2), precision still 1.
+    let all = write(1.0, true);
+    let (p, r, m50, _, _) = eval();
+    let want = n as f64 / all as f64;
+    assert!(close(p, 1.0) && close(r, want), "P {p} R {r} want {want}");
+    assert!(m50 < 1.0 && m50 > want - 0.02, "mAP50 {m50}");
+}

@@ -138,27 +138,26 @@ fn lossless_processes_every_frame_in_order() {
             .filter(|b| b.labelled(0.3))
             .count();
         assert_eq!(f.record.buds.len(), want);
-        assert!(
-            f.record
-                .buds
-                .iter()
-                .all(|b| b.pose.is_some() != b.no_pose.is_some())
-        );
+        // A pose, a reason for none, or a pose fitted and rejected as not a shoot's.
+        assert!(f.record.buds.iter().all(|b| {
+            let fitted = b.pose.is_some() || b.rejected.is_some();
+            fitted != b.no_pose.is_some() && !(b.pose.is_some() && b.rejected.is_some())
+        }));
         // A trim drops a minority of the cloud, and only before a pose.
         assert!(
             f.record
                 .buds
                 .iter()
-                .all(|b| b.trimmed == 0 || (b.pose.is_some() && b.trimmed < b.cloud_points))
+                .all(|b| b.trimmed == 0 || (b.no_pose.is_none() && b.trimmed < b.cloud_points))
         );
-        // Every pose says how clearly its stem was seen, in -1..1; no pose, no value.
+        // Every fitted pose says how clearly its stem was seen, in -1..1; no pose, no value.
         assert!(
             f.record
                 .buds
                 .iter()
-                .all(|b| match (&b.pose, b.stem_support) {
-                    (Some(_), Some(s)) => (-1.0..=1.0).contains(&s),
-                    (None, None) => true,
+                .all(|b| match (b.no_pose.is_none(), b.stem_support) {
+                    (true, Some(s)) => (-1.0..=1.0).contains(&s),
+                    (false, None) => true,
                     _ => false,
                 })
         );

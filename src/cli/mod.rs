@@ -13,9 +13,11 @@ macro_rules! outln {
 mod cloud_cmd;
 mod detect_cmd;
 mod draw;
+mod eval_detect;
 mod eval_extract;
 mod eval_pose;
 mod eval_scene;
+mod eval_verify;
 mod frames_cmd;
 mod loss_cmd;
 mod pose_cmd;
@@ -47,6 +49,9 @@ struct Cli {
 enum Command {
     /// Detect buds in one image with a YOLO ONNX model (tract).
     Detect(detect_cmd::DetectCmd),
+    /// A detector's precision, recall, mAP50 and mAP50-95 on YOLO-labelled images (boxes or
+    /// polygons), as the yolov5 trainer's validation counts them.
+    EvalDetect(eval_detect::EvalDetectCmd),
     /// Estimate the pose of the bud in one cloud (denoising, voxel filter, OPVSM or PCA).
     Pose(pose_cmd::PoseCmd),
     /// Report the paper's loss, term by term, of a given vertex set on a cloud as given.
@@ -57,6 +62,9 @@ enum Command {
     EvalExtract(eval_extract::EvalExtractCmd),
     /// Rendered tea-field frames (true boxes) against the cloud generator: pose accuracy.
     EvalScene(eval_scene::EvalSceneCmd),
+    /// Rendered tea-field frames cut with the boxes of true buds, older leaves and bare
+    /// canopy: which the pose verification keeps as targets.
+    EvalVerify(eval_verify::EvalVerifyCmd),
     /// Replay a recording through the whole pipeline: poses as JSON Lines / UDP, a summary.
     Replay(replay::ReplayCmd),
     /// The live service: the RealSense camera (`[source] input = "camera"`, feature
@@ -249,8 +257,10 @@ pub fn run() -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Pose(c) => c.run(),
         Command::Detect(c) => c.run(),
+        Command::EvalDetect(c) => c.run(),
         Command::Loss(c) => c.run(),
         Command::EvalPose(c) => c.run(),
+        Command::EvalVerify(c) => c.run(),
         Command::Synth(c) => c.run(),
         Command::Cloud(c) => c.run(),
         Command::EvalExtract(c) => c.run(),

@@ -362,6 +362,7 @@ impl EvalReplayCmd {
                 "{}",
                 serde_json::to_string_pretty(&serde_json::json!({
                     "precision": score.precision, "recall": score.recall,
+                    "published_precision": score.published_precision,
                     "pose_correct_rate": score.pose_correct_rate, "score": score, "summary": summary,
                 }))?
             );
@@ -379,6 +380,11 @@ impl EvalReplayCmd {
                 score.recall,
                 100.0 * score.pose_correct_rate,
                 100.0 * score.pose_correct_of_truth
+            );
+            outln!(
+                "published poses (targets, not rejected) {}: {:.1} % on a true bud",
+                score.published,
+                100.0 * score.published_precision
             );
             outln!(
                 "matched poses: origin error median {:.2} mm, Z error median {:.2} deg",

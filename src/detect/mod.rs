@@ -5,6 +5,7 @@
 
 pub mod decode;
 pub mod letterbox;
+pub mod metrics;
 pub mod model;
 pub mod tta;
 

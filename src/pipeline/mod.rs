@@ -33,6 +33,7 @@ use crate::cloud::camera::Intrinsics;
 use crate::cloud::extract::{DepthView, Extractor};
 use crate::config::{Config, Policy};
 use crate::detect::{DecodeParams, Detection, Detections, Detector};
+use crate::pose::verify::{Evidence, verify};
 use crate::pose::{Pose, PoseEstimator};
 use crate::sink::{
     BudCloud, BudRecord, BudTimes, FrameOutput, FrameRecord, FrameTimes, PoseRecord, SCHEMA, Sink,
@@ -556,6 +557,9 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
             stem_support: None,
             stem_hidden: false,
             no_pose: None,
+            confidence: None,
+            rejected: None,
+            evidence: None,
             times_ms: BudTimes {
                 extract: (t1 - t0).as_secs_f64() * 1e3,
                 pose: 0.0,
@@ -584,8 +588,30 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
                         record.trimmed = e.trimmed;
                         record.stem_support = e.stem_support;
                         record.stem_hidden = e.stem_hidden;
-                        record.pose = Some(pose_record(&e.pose, &e.picking_point));
-                        pose = Some(e.pose);
+                        let focal = [ctx.camera.fx, ctx.camera.fy];
+                        let used = estimator.used_cloud();
+                        let ev = Evidence::measure(used, &e.vertices, det.bbox, focal);
+                        let verdict = ev.map(|ev| {
+                            verify(
+                                det.score,
+                                &ev,
+                                e.stem_support,
+                                e.stem_hidden,
+                                &config.verify,
+                            )
+                        });
+                        record.evidence = ev;
+                        record.confidence = verdict.map(|v| v.confidence);
+                        match (ev, verdict.and_then(|v| v.rejected.map(|r| (v, r)))) {
+                            (Some(ev), Some((v, r))) => {
+                                let why = r.describe(&ev, &config.verify, v.confidence);
+                                record.rejected = Some(format!("{}: {why}", r.code()));
+                            }
+                            _ => {
+                                record.pose = Some(pose_record(&e.pose, &e.picking_point));
+                                pose = Some(e.pose);
+                            }
+                        }
                         if keep_clouds {
                             kept = Some(BudCloud {
                                 points: estimator.used_cloud().to_vec(),

@@ -12,6 +12,7 @@ pub mod loss;
 pub mod pca;
 pub mod refine;
 pub mod search;
+pub mod verify;
 
 use std::time::{Duration, Instant};
 

@@ -88,6 +88,14 @@ pub struct BudRecord {
     pub stem_hidden: bool,
     /// Why there is no pose (no usable cloud, a degenerate cloud).
     pub no_pose: Option<String>,
+    /// The pose confidence, 0..1: the detector's score times how plausible the cloud and
+    /// its graph are for a shoot ([`crate::pose::verify`]); null without a pose.
+    pub confidence: Option<f64>,
+    /// Why the detection is not a picking target although a pose was fitted (`code: text`,
+    /// [`crate::pose::verify::Rejection`]); `pose` is then null. Null for a target.
+    pub rejected: Option<String>,
+    /// What the verification measured, when a pose was fitted.
+    pub evidence: Option<crate::pose::verify::Evidence>,
     /// Stage times of the bud, ms (timing fields).
     pub times_ms: BudTimes,
 }
@@ -341,6 +349,9 @@ mod tests {
             stem_support: None,
             stem_hidden: false,
             no_pose: Some("no cluster".into()),
+            confidence: None,
+            rejected: None,
+            evidence: None,
             times_ms: BudTimes::default(),
         };
         FrameOutput {

@@ -5,6 +5,8 @@ use serde::{Deserialize, Serialize};
 use crate::cloud::Point;
 use crate::pose::{Deviation, Pose};
 
+pub mod verify;
+
 /// `gt.json` of a directory of synthetic clouds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GroundTruth {
@@ -592,6 +594,11 @@ pub struct ReplayScore {
     pub recall: f64,
     /// Matched buds with a pose.
     pub poses: usize,
+    /// Detections with a published pose (a picking target: not rejected by the
+    /// verification), those matched to an uncounted bud left out.
+    pub published: usize,
+    /// Published poses on a true bud / published poses: how often the arm is sent to a bud.
+    pub published_precision: f64,
     /// Correct poses (Z within 15 degrees, origin within 5 mm) / matched buds.
     pub pose_correct_rate: f64,
     /// Correct poses / true buds (detection and pose together).
@@ -783,6 +790,7 @@ pub fn score_replay(
     let by_seq: std::collections::HashMap<u64, &SceneTruthFrame> =
         truth.frames.iter().map(|f| (f.seq, f)).collect();
     let (mut truth_buds, mut detections, mut matched, mut poses, mut correct) = (0, 0, 0, 0, 0);
+    let (mut published, mut published_on_bud) = (0, 0);
     let (mut origin, mut z) = (Vec::new(), Vec::new());
     let mut scored = 0;
     // The breakdown of wrong poses, when the detections carry their clouds.
@@ -812,6 +820,8 @@ pub fn score_replay(
                     }
                     detections += 1;
                     matched += 1;
+                    published += usize::from(pose.is_some());
+                    published_on_bud += usize::from(pose.is_some());
                     pairs.push(MatchedBud {
                         seq: *seq,
                         detection: i,
@@ -839,7 +849,10 @@ pub fn score_replay(
                         }
                     }
                 }
-                None => detections += 1,
+                None => {
+                    detections += 1;
+                    published += usize::from(pose.is_some());
+                }
             }
         }
     }
@@ -858,6 +871,8 @@ pub fn score_replay(
         precision: ratio(matched, detections),
         recall: ratio(matched, truth_buds),
         poses,
+        published,
+        published_precision: ratio(published_on_bud, published),
         pose_correct_rate: ratio(correct, matched),
         pose_correct_of_truth: ratio(correct, truth_buds),
         origin_mm_median: percentile(&origin, 0.5),
