@@ -785,8 +785,9 @@ fn eval_detect_gives_the_known_answers() {
     std::fs::create_dir_all(&labels).unwrap();
     let (w, h) = (640.0, 480.0);
     let mut frames = Vec::new();
-    for name in ["000000", "000002"] {
-        let src = root.join(format!("samples/field/{name}.color.png"));
+    // Names with dots of their own, as exporters write them (`crop_jpg.rf.HASH.jpg`).
+    for name in ["000000.rf.a", "000002.rf.b"] {
+        let src = root.join(format!("samples/field/{}.color.png", &name[..6]));
         std::fs::copy(&src, images.join(format!("{name}.png"))).unwrap();
         let v = json(&teabud(&[
             "detect",

@@ -90,8 +90,10 @@ impl EvalDetectCmd {
         let mut dets = Detections::new();
         for image in files.iter().step_by(self.every) {
             let (w, h, rgb) = read_rgb_image(image)?;
-            let stem = image.file_stem().unwrap_or_default();
-            let label_path = self.labels.join(Path::new(stem).with_extension("txt"));
+            // `NAME.txt` for `NAME.jpg`, where NAME may hold dots of its own.
+            let mut name = image.file_stem().unwrap_or_default().to_os_string();
+            name.push(".txt");
+            let label_path = self.labels.join(name);
             let labels = match std::fs::read_to_string(&label_path) {
                 Ok(text) => metrics::parse_labels(&text, [w, h])
                     .with_context(|| format!("{}", label_path.display()))?,
