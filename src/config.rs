@@ -22,6 +22,10 @@ use crate::pose::{Denoise, Method, PoseParams};
 /// (`teabud config --print-default`; a test checks it parses to [`Config::default`]).
 pub const DEFAULT_TOML: &str = include_str!("../deploy/teabud.toml");
 
+/// The longest budget a stage can be given, ms (an hour): longer is a typo, and would
+/// overflow the deadline's arithmetic.
+pub const MAX_BUDGET_MS: f64 = 3_600_000.0;
+
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -557,8 +561,10 @@ impl Config {
             ("pose_ms", b.pose_ms),
             ("total_ms", b.total_ms),
         ] {
-            if !(v.is_finite() && v > 0.0) {
-                bad.push(format!("budget.{name} = {v} (must be a positive number)"));
+            if !(v.is_finite() && v > 0.0 && v <= MAX_BUDGET_MS) {
+                bad.push(format!(
+                    "budget.{name} = {v} (must be a positive number of ms, at most {MAX_BUDGET_MS})"
+                ));
             }
         }
         let p = &self.pipeline;
@@ -635,13 +641,19 @@ mod tests {
 
     #[test]
     fn bad_values_are_named() {
-        let e = Config::parse("[pipeline]\nworkers = 0\n[budget]\npose_ms = -1\n")
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("pipeline.workers") && e.contains("budget.pose_ms"),
-            "{e}"
-        );
+        let e = Config::parse(
+            "[pipeline]\nworkers = 0\n[budget]\npose_ms = -1\ntotal_ms = 1e300\n[verify]\nmax_residual_mm = 0\n",
+        )
+        .unwrap_err()
+        .to_string();
+        for field in [
+            "pipeline.workers",
+            "budget.pose_ms",
+            "budget.total_ms",
+            "verify.max_residual_mm",
+        ] {
+            assert!(e.contains(field), "{field}: {e}");
+        }
         let e = Config::parse(
             "[output.camera_to_base]\nrotation = [[1,0,0],[0,1,0],[0,0,-1]]\ntranslation = [0,0,0]\n",
         )

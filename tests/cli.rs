@@ -895,3 +895,33 @@ fn eval_detect_gives_the_known_answers() {
     assert!(close(p, 1.0) && close(r, want), "P {p} R {r} want {want}");
     assert!(m50 < 1.0 && m50 > want - 0.02, "mAP50 {m50}");
 }
+
+/// An arm controller that is not listening costs its datagrams only: the replay ends well
+/// and the other sink gets every frame.
+#[test]
+fn udp_to_a_port_nobody_listens_on_loses_nothing_else() {
+    // A loopback port that was just free: bound, then closed.
+    let port = std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("poses.jsonl");
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");
+    let o = teabud(&[
+        "replay",
+        sample.to_str().unwrap(),
+        "--output",
+        &format!("udp:127.0.0.1:{port}"),
+        "--output",
+        &format!("jsonl:{}", file.display()),
+    ]);
+    assert!(
+        o.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let lines = std::fs::read_to_string(&file).unwrap();
+    assert_eq!(lines.lines().count(), 4, "{lines}");
+}

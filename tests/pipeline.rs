@@ -461,3 +461,25 @@ fn z_leans_towards_up_only_when_up_is_measured() {
     assert!(leans(false, true), "so is the hand-eye transform's");
     assert!(!leans(false, false), "[pose] up alone is a guess");
 }
+
+/// Paced replay of timestamps 1e300 ms apart (a corrupt recording): each gap is a
+/// discontinuity, not a wait, and the run ends with every frame.
+#[test]
+fn paced_replay_of_absurd_timestamps_ends() {
+    let out = Collect::default();
+    let options = RunOptions {
+        realtime: true,
+        policy: Some(Policy::Lossless),
+        ..Default::default()
+    };
+    let s = run(
+        Box::new(Frames::new(4, 1e300)),
+        slow(0),
+        &Config::default(),
+        &options,
+        vec![Box::new(out.clone())],
+        &AtomicBool::new(false),
+    );
+    assert_eq!((s.captured, s.processed), (4, 4));
+    assert_eq!(out.0.lock().unwrap().len(), 4);
+}

@@ -48,9 +48,10 @@ impl EvalVerifyCmd {
     pub fn run(self) -> anyhow::Result<ExitCode> {
         super::check_noise(self.noise)?;
         anyhow::ensure!(
-            self.budget_ms.is_finite() && self.budget_ms > 0.0,
-            "--budget-ms {} must be a positive number",
-            self.budget_ms
+            self.budget_ms > 0.0 && self.budget_ms <= teabud::config::MAX_BUDGET_MS,
+            "--budget-ms {} must be a positive number of ms, at most {}",
+            self.budget_ms,
+            teabud::config::MAX_BUDGET_MS
         );
         let config = match &self.config {
             Some(path) => Config::load(path)?,

@@ -170,9 +170,10 @@ pub struct PoseArgs {
 
 impl PoseArgs {
     fn params(&self, method: Method) -> anyhow::Result<PoseParams> {
-        if !(self.budget_ms.is_finite() && self.budget_ms >= 0.0) {
+        let max = teabud::config::MAX_BUDGET_MS;
+        if !(self.budget_ms.is_finite() && (0.0..=max).contains(&self.budget_ms)) {
             anyhow::bail!(
-                "--budget-ms {} must be a non-negative number",
+                "--budget-ms {} must be a number of ms in 0..={max}",
                 self.budget_ms
             );
         }

@@ -17,6 +17,7 @@ use teabud::source::image::{DepthImage, write_depth_png};
 use teabud::source::synth::boxes::{BoxSceneParams, box_scene};
 use teabud::source::synth::clouds::{CloudSynthParams, generate_one};
 use teabud::source::synth::scene::{Scene, SceneParams};
+use teabud::source::synth::style::StyleFamily;
 
 #[derive(Subcommand)]
 pub enum SynthCmd {
@@ -46,6 +47,10 @@ pub struct SceneCmd {
     /// Depth noise, mm (one sigma at 0.35 m).
     #[arg(long, default_value_t = 1.0)]
     noise: f64,
+    /// The look: `classic` (the shipped sample's), `randomized` (drawn per recording from
+    /// the training family) or `held-out` (a family no randomized look comes near).
+    #[arg(long, value_enum, default_value_t = StyleFamily::Classic)]
+    style: StyleFamily,
     /// Keep every Nth frame of the camera's path (1: every frame, 10 mm apart).
     #[arg(long, default_value_t = 1)]
     every: usize,
@@ -66,6 +71,9 @@ pub struct DatasetCmd {
     /// Random seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// The look of each recording the frames come from (see `synth scene --style`).
+    #[arg(long, value_enum, default_value_t = StyleFamily::Classic)]
+    style: StyleFamily,
     /// Boxes of buds less visible than this share are not labelled.
     #[arg(long = "min-visible", default_value_t = 0.3)]
     min_visible: f64,
@@ -126,6 +134,7 @@ impl SceneCmd {
         super::check_noise(self.noise)?;
         let params = SceneParams {
             noise_mm: self.noise,
+            style: self.style,
             ..Default::default()
         };
         write_scene(&self.out, self.seed, self.frames, self.every, &params)?;
@@ -182,7 +191,10 @@ impl DatasetCmd {
         // split (the second of every five to validation, so even a small set has one), so
         // near-duplicate frames never straddle it.
         const PER_RECORDING: usize = 10;
-        let params = SceneParams::default();
+        let params = SceneParams {
+            style: self.style,
+            ..SceneParams::default()
+        };
         let cam = params.camera;
         let (w, h) = (cam.width as f32, cam.height as f32);
         for side in ["train", "val"] {
@@ -243,10 +255,13 @@ impl DatasetCmd {
             recording += 1;
         }
         let yaml = format!(
-            "# teabud synth dataset --images {} --seed {} --min-visible {}\npath: {}\ntrain: images/train\nval: images/val\nnc: 1\nnames: [\"bl1\"]\n",
+            "# teabud synth dataset --images {} --seed {} --min-visible {} --style {}\npath: {}\ntrain: images/train\nval: images/val\nnc: 1\nnames: [\"bl1\"]\n",
             self.images,
             self.seed,
             self.min_visible,
+            clap::ValueEnum::to_possible_value(&self.style)
+                .map(|v| v.get_name().to_string())
+                .unwrap_or_default(),
             std::path::absolute(&self.out)
                 .unwrap_or(self.out.clone())
                 .display()

@@ -29,6 +29,9 @@ pub enum Distortion {
     KannalaBrandt4,
 }
 
+/// The least focal length per pixel of image size: half the size over tan(85 degrees).
+const MIN_FOCAL_PER_PIXEL: f32 = 0.5 / 11.430;
+
 /// Intrinsics of one video stream, as `rs2_intrinsics`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -90,11 +93,22 @@ impl Intrinsics {
         if self.width == 0 || self.height == 0 {
             return Err(bad(&f("width/height"), "image size must be positive"));
         }
-        for (field, v) in [("fx", self.fx), ("fy", self.fy)] {
+        for (field, v, size) in [("fx", self.fx, self.width), ("fy", self.fy, self.height)] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(bad(
                     &f(field),
                     format!("focal length must be positive, got {v}"),
+                ));
+            }
+            // A focal length this short gives a field of view over 170 degrees (no D4xx
+            // stream comes near), and points kilometres wide from a pixel's depth.
+            let least = size as f32 * MIN_FOCAL_PER_PIXEL;
+            if v < least {
+                return Err(bad(
+                    &f(field),
+                    format!(
+                        "focal length {v} px is below {least:.1} px: a field of view over 170 degrees"
+                    ),
                 ));
             }
         }
@@ -388,5 +402,13 @@ mod tests {
                 .to_string()
                 .contains("depth.coeffs")
         );
+        // Positive but absurd: a field of view near 180 degrees.
+        cam.coeffs[2] = 0.0;
+        cam.fx = 1e-30;
+        let e = cam.validate("color").unwrap_err().to_string();
+        assert!(e.contains("color.fx") && e.contains("170 degrees"), "{e}");
+        // A wide lens is fine (fx = 28 px at 640: 170 degrees).
+        cam.fx = 30.0;
+        assert!(cam.validate("color").is_ok());
     }
 }

@@ -65,18 +65,23 @@ impl CellGrid {
             }
         }
         // Cells a hair wider than r, so f32 rounding of the cell index can never put a
-        // neighbour two cells away.
-        let mut cell = (radius as f32) * 1.0001;
+        // neighbour two cells away. In f64, and at least the smallest normal f32, so that
+        // any finite cloud and radius give a finite cell count (a radius of 1e-46 m or
+        // points 1e20 m apart make the cells coarser, never overflow).
+        let mut cell = f64::from(((radius as f32) * 1.0001).max(f32::MIN_POSITIVE));
         let max_cells = points.len().saturating_mul(CELLS_PER_POINT).max(4096);
         let dims = loop {
-            let d = [0, 1, 2].map(|a| ((hi[a] - lo[a]) / cell) as usize + 1);
+            let d = [0, 1, 2].map(|a| {
+                let n = (f64::from(hi[a]) - f64::from(lo[a])) / cell;
+                (n as usize).saturating_add(1)
+            });
             if d[0].saturating_mul(d[1]).saturating_mul(d[2]) <= max_cells {
                 break d;
             }
             cell *= 1.5;
         };
         self.origin = lo;
-        self.inv_cell = 1.0 / cell;
+        self.inv_cell = 1.0 / cell as f32;
         self.dims = dims;
         let cells = dims[0] * dims[1] * dims[2];
         self.starts.resize(cells + 1, 0);
@@ -301,6 +306,23 @@ mod tests {
         let mut grid = CellGrid::new();
         grid.build(&points, 0.001);
         assert!(grid.starts.len() <= 4097);
+        assert_eq!(grid.count_within(0, usize::MAX), 2);
+        assert_eq!(grid.count_within(1, usize::MAX), 1);
+    }
+
+    /// Points 1e20 m apart, a radius below f32's range, and both: a grid, not a panic or a
+    /// hang.
+    #[test]
+    fn extreme_extents_and_radii_give_a_grid() {
+        let far = vec![[0.0, 0.0, 0.0], [1e20, -1e20, 1e20], [1e-4, 0.0, 0.0]];
+        let mut grid = CellGrid::new();
+        for (points, radius) in [(&far, 0.002), (&far, 1e-46), (&far, 1e300)] {
+            grid.build(points, radius);
+            assert!(grid.starts.len() <= 4097, "radius {radius}");
+            let near = grid.count_within(0, usize::MAX);
+            assert!((1..=3).contains(&near), "radius {radius}: {near}");
+        }
+        grid.build(&far, 0.002);
         assert_eq!(grid.count_within(0, usize::MAX), 2);
         assert_eq!(grid.count_within(1, usize::MAX), 1);
     }

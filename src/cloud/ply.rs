@@ -256,6 +256,9 @@ fn xyz_slots(el: &Element) -> [usize; 3] {
     [find("x"), find("y"), find("z")]
 }
 
+/// The shortest ASCII vertex line, `0 0 0\n`.
+const MIN_ASCII_VERTEX_BYTES: usize = 6;
+
 fn read_ascii(body: &[u8], elements: &[Element], points: &mut Vec<Point>) -> Result<(), String> {
     let text = std::str::from_utf8(body).map_err(|e| format!("ASCII body is not text: {e}"))?;
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
@@ -263,7 +266,9 @@ fn read_ascii(body: &[u8], elements: &[Element], points: &mut Vec<Point>) -> Res
         let slots = xyz_slots(el);
         let is_vertex = el.name == "vertex";
         if is_vertex {
-            points.reserve(el.count);
+            // A vertex line holds at least "x y z\n": the count a header claims is capped by
+            // what the body can hold before anything is reserved.
+            points.reserve(el.count.min(body.len() / MIN_ASCII_VERTEX_BYTES + 1));
         }
         for i in 0..el.count {
             let line = lines.next().ok_or_else(|| {
@@ -542,6 +547,20 @@ element vertex 1\nproperty float y\nproperty float x\nproperty float z\nend_head
         b.truncate(b.len() - 5);
         let e = parse(&b).unwrap_err();
         assert!(e.contains("ends in vertex 2 of 3 (byte offset"), "{e}");
+    }
+
+    /// A header that claims more vertices than memory holds is an error, not an abort.
+    #[test]
+    fn a_lying_vertex_count_is_refused_before_allocating() {
+        for count in ["18446744073709551615", "1000000000000"] {
+            for fmt in ["ascii", "binary_little_endian"] {
+                let b = format!(
+                    "ply\nformat {fmt} 1.0\nelement vertex {count}\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n"
+                );
+                let e = parse(b.as_bytes()).unwrap_err();
+                assert!(e.contains(count), "{fmt} {count}: {e}");
+            }
+        }
     }
 
     #[test]

@@ -90,6 +90,7 @@ pub fn verify_check(
 ) -> VerifyCheck {
     let (mut ex, mut est) = (Extractor::new(), PoseEstimator::new());
     let mut cloud: Vec<Point> = Vec::new();
+    let mut scratch = Vec::new();
     let cam = scene.camera;
     let (w, h) = (cam.width as usize, cam.height as usize);
     let mut trials = Vec::new();
@@ -175,8 +176,13 @@ pub fn verify_check(
                 };
                 if ex.extract(view, &cam, bbox, extract, &mut cloud).is_ok()
                     && let Ok(e) = est.estimate(&cloud, &pp)
-                    && let Some(ev) =
-                        Evidence::measure(est.used_cloud(), &e.vertices, bbox, [cam.fx, cam.fy])
+                    && let Some(ev) = Evidence::measure(
+                        est.used_cloud(),
+                        &e.vertices,
+                        bbox,
+                        [cam.fx, cam.fy],
+                        &mut scratch,
+                    )
                 {
                     let v = verify(1.0, &ev, e.stem_support, e.stem_hidden, params);
                     trial.evidence = Some(ev);

@@ -41,6 +41,10 @@ use crate::sink::{
 use crate::source::{ColorImage, FrameSource, RgbdFrame};
 use stats::{Histogram, Misses, RunSummary, Stages};
 
+/// Paced replay: a gap between two frames' timestamps longer than this (ms) is a
+/// discontinuity, not a wait.
+const MAX_PACING_GAP_MS: f64 = 10_000.0;
+
 /// The detection stage: a frame in, its detections (colour pixels) out.
 pub trait Detect: Send {
     /// Class names, by class id.
@@ -363,7 +367,8 @@ fn source_stage(
     stop: &AtomicBool,
 ) -> (u64, u64, Option<String>) {
     let (mut captured, mut dropped, mut error) = (0u64, 0u64, None);
-    let mut clock: Option<(Instant, f64)> = None;
+    // Pacing: the wall time and timestamp it started at, and the last frame's timestamp.
+    let mut clock: Option<(Instant, f64, f64)> = None;
     while !stop.load(Ordering::Relaxed) && options.max_frames.is_none_or(|m| captured < m) {
         let frame = match source.next_frame() {
             None => break,
@@ -376,12 +381,25 @@ fn source_stage(
         };
         if options.realtime || options.fps.is_some() {
             let ts = frame.depth_timestamp_ms;
-            let (t0, ts0) = *clock.get_or_insert((Instant::now(), ts));
+            // A timestamp that jumps back, or ahead by more than MAX_PACING_GAP_MS (a
+            // recording's discontinuity, or a corrupt stamp such as 1e300 ms), starts the
+            // pacing afresh at this frame rather than waiting for ever.
+            if options.fps.is_none()
+                && let Some((_, ts0, prev)) = clock
+                && !(ts >= prev && ts - prev <= MAX_PACING_GAP_MS && (ts - ts0).is_finite())
+            {
+                clock = None;
+            }
+            let (t0, ts0, _) = *clock.get_or_insert((Instant::now(), ts, ts));
+            if let Some(c) = clock.as_mut() {
+                c.2 = ts;
+            }
             let after_s = match options.fps {
                 Some(fps) => captured as f64 / fps,
                 None => (ts - ts0) / 1e3,
             };
-            let due = t0 + Duration::from_secs_f64(after_s.max(0.0));
+            let after = Duration::try_from_secs_f64(after_s.max(0.0)).unwrap_or(Duration::ZERO);
+            let due = t0 + after;
             if let Some(wait) = due.checked_duration_since(Instant::now()) {
                 std::thread::sleep(wait);
             }
@@ -529,6 +547,7 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
     let mut extractor = Extractor::new();
     let mut estimator = PoseEstimator::new();
     let mut cloud: Vec<Point> = Vec::new();
+    let mut scratch: Vec<f32> = Vec::new();
     let pose_budget = Duration::from_secs_f64(config.budget.pose_ms / 1e3);
     for BudJob { ctx, id, det } in jobs {
         let _span = info_span!("bud", index = ctx.index, id).entered();
@@ -590,7 +609,8 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
                         record.stem_hidden = e.stem_hidden;
                         let focal = [ctx.camera.fx, ctx.camera.fy];
                         let used = estimator.used_cloud();
-                        let ev = Evidence::measure(used, &e.vertices, det.bbox, focal);
+                        let ev =
+                            Evidence::measure(used, &e.vertices, det.bbox, focal, &mut scratch);
                         let verdict = ev.map(|ev| {
                             verify(
                                 det.score,

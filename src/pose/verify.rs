@@ -31,9 +31,10 @@ pub struct VerifyParams {
     pub min_box_mm: f64,
     /// Longest extent of the cloud along its main axis, mm.
     pub max_extent_mm: f64,
-    /// Root-mean-square distance of the cloud's points from the fitted graph's edges, mm: a
-    /// shoot's points lie on its thin stem and bud and on a leaf 10-20 mm wide; a mature
-    /// leaf's or a canopy patch's spread far wider.
+    /// Median distance of the cloud's points from the fitted graph's edges, mm: a shoot's
+    /// points lie on its thin stem and bud and on a leaf 10-20 mm wide; a mature leaf's or a
+    /// canopy patch's spread far wider. The median, so that a piece of a neighbour in the
+    /// cut does not count against a shoot.
     pub max_residual_mm: f64,
     /// Fewest points of the cloud handed to the search.
     pub min_points: usize,
@@ -48,7 +49,7 @@ impl Default for VerifyParams {
             max_box_mm: 80.0,
             min_box_mm: 8.0,
             max_extent_mm: 80.0,
-            max_residual_mm: 7.5,
+            max_residual_mm: 7.0,
             min_points: 20,
             min_confidence: 0.0,
         }
@@ -112,7 +113,7 @@ pub struct Evidence {
     pub extent_mm: f64,
     /// The cloud's extent along its second axis (across the main one).
     pub width_mm: f64,
-    /// RMS distance of the cloud's points from the graph's edges.
+    /// Median distance of the cloud's points from the graph's edges.
     pub residual_mm: f64,
     /// Points of the cloud.
     pub points: usize,
@@ -121,12 +122,14 @@ pub struct Evidence {
 impl Evidence {
     /// The evidence of `cloud` (camera frame, metres) with its fitted `vertices` (v0 first,
     /// then the ends of the edges from it), cut from `bbox` (pixels) of a camera with focal
-    /// lengths `focal` (pixels). None for an empty cloud or fewer than two vertices.
+    /// lengths `focal` (pixels); `scratch` is a buffer reused across calls. None for an empty
+    /// cloud or fewer than two vertices.
     pub fn measure(
         cloud: &[Point],
         vertices: &[Point],
         bbox: [f32; 4],
         focal: [f32; 2],
+        scratch: &mut Vec<f32>,
     ) -> Option<Self> {
         if cloud.is_empty() || vertices.len() < 2 {
             return None;
@@ -164,14 +167,16 @@ impl Evidence {
         for v in &vertices[1..] {
             let _ = edges.push(Edge::new(&vertices[0], v));
         }
-        let mut sum2 = 0.0f64;
-        for p in cloud {
-            let d2 = edges
+        scratch.clear();
+        scratch.extend(cloud.iter().map(|p| {
+            edges
                 .iter()
                 .map(|e| e.dist2_segment(p))
-                .fold(f32::INFINITY, f32::min);
-            sum2 += f64::from(d2);
-        }
+                .fold(f32::INFINITY, f32::min)
+        }));
+        let mid = scratch.len() / 2;
+        let (_, median2, _) = scratch.select_nth_unstable_by(mid, f32::total_cmp);
+        let median = f64::from(median2.sqrt());
         let z = mean[2].max(1e-3);
         let box_px = [
             f64::from((bbox[2] - bbox[0]).max(0.0)) / f64::from(focal[0].max(1e-6)),
@@ -181,7 +186,7 @@ impl Evidence {
             box_mm: box_px[0].max(box_px[1]) * z * 1e3,
             extent_mm: (hi[0] - lo[0]) * 1e3,
             width_mm: (hi[1] - lo[1]) * 1e3,
-            residual_mm: (sum2 / n).sqrt() * 1e3,
+            residual_mm: median * 1e3,
             points: cloud.len(),
         })
     }
@@ -234,7 +239,7 @@ impl Rejection {
                 e.extent_mm, p.max_extent_mm
             ),
             Self::NotShootShaped => format!(
-                "points {:.1} mm (rms) from the shoot's graph: a surface, not a shoot (max_residual_mm {})",
+                "points {:.1} mm (median) from the shoot's graph: a surface, not a shoot (max_residual_mm {})",
                 e.residual_mm, p.max_residual_mm
             ),
             Self::TooFewPoints => format!(
@@ -344,7 +349,7 @@ mod tests {
         }
         // A 40 mm box at 0.35 m with fx = 615: 70 px.
         let bbox = [100.0, 100.0, 170.0, 170.0];
-        let e = Evidence::measure(&shoot, &v, bbox, [615.0, 615.0]).unwrap();
+        let e = Evidence::measure(&shoot, &v, bbox, [615.0, 615.0], &mut Vec::new()).unwrap();
         assert!(
             (e.box_mm - 70.0 / 615.0 * f64::from(z) * 1e3).abs() < 0.5,
             "{e:?}"
@@ -368,7 +373,7 @@ mod tests {
                 ]);
             }
         }
-        let e = Evidence::measure(&patch, &v, bbox, [615.0, 615.0]).unwrap();
+        let e = Evidence::measure(&patch, &v, bbox, [615.0, 615.0], &mut Vec::new()).unwrap();
         let bad = verify(0.8, &e, Some(0.6), false, &p);
         assert_eq!(bad.rejected, Some(Rejection::NotShootShaped), "{e:?}");
         assert!(bad.confidence < ok.confidence);

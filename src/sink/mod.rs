@@ -228,10 +228,17 @@ impl Sink for JsonLines {
 /// datagram carries at most 65 507 bytes (about 150 buds); a larger record keeps its
 /// highest-scoring buds (the list is halved until it fits), so a UDP consumer sees the
 /// frame's best buds rather than nothing.
+///
+/// Fire and forget: the socket is not connected, so a controller that is not listening (an
+/// ICMP port unreachable) or a network that is down loses those datagrams and nothing else.
+/// Send errors are counted ([`Udp::send_errors`]) and logged at the 1st, 10th, 100th, ..
+/// error, never returned: the service and its other sinks go on.
 pub struct Udp {
     socket: UdpSocket,
+    dest: std::net::SocketAddr,
     target: String,
     buf: Vec<u8>,
+    send_errors: u64,
 }
 
 /// Largest UDP payload over IPv4.
@@ -256,12 +263,18 @@ impl Udp {
             "[::]:0"
         };
         let socket = UdpSocket::bind(bind).map_err(io)?;
-        socket.connect(dest).map_err(io)?;
         Ok(Self {
             socket,
+            dest,
             target,
             buf: Vec::with_capacity(MAX_DATAGRAM),
+            send_errors: 0,
         })
+    }
+
+    /// Datagrams that could not be sent so far.
+    pub fn send_errors(&self) -> u64 {
+        self.send_errors
     }
 }
 
@@ -277,13 +290,23 @@ impl Sink for Udp {
             let n = record.buds.len() / 2;
             record.to_mut().buds.truncate(n);
         }
-        self.socket
-            .send(&self.buf)
-            .map_err(|source| SinkError::Io {
-                target: self.target.clone(),
-                source,
-            })
-            .map(|_| ())
+        if let Err(e) = self.socket.send_to(&self.buf, self.dest) {
+            self.send_errors += 1;
+            let n = self.send_errors;
+            // 1, 10, 100, ..: a controller away for hours does not flood the log.
+            if n == 10u64.pow(n.ilog10()) {
+                tracing::warn!(target = %self.target, error = %e, errors = n, "datagram not sent");
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Udp {
+    fn drop(&mut self) {
+        if self.send_errors > 0 {
+            tracing::warn!(target = %self.target, errors = self.send_errors, "datagrams not sent in all");
+        }
     }
 }
 

@@ -4,3 +4,4 @@ pub mod boxes;
 pub mod clouds;
 pub mod scene;
 pub mod shoot;
+pub mod style;

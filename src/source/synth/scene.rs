@@ -27,6 +27,7 @@ use serde::Serialize;
 
 use super::clouds::measure;
 use super::shoot::{Part, Shoot};
+use super::style::{Style, StyleFamily};
 use crate::cloud::Point;
 use crate::cloud::camera::Intrinsics;
 
@@ -36,6 +37,8 @@ const ROW_HALF_WIDTH: f64 = 0.4;
 pub const ELEVATION_DEG: (f64, f64) = (35.0, 55.0);
 /// The ground beside the row, metres below the canopy.
 const GROUND_Z: f64 = -0.6;
+/// Shade of a pixel whose normal the depth does not give (an edge).
+const FLAT_SHADE: f64 = 0.6;
 
 /// Settings of a recording.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,14 +51,13 @@ pub struct SceneParams {
     pub depth_unit_m: f64,
     /// BL1 shoots per square metre of canopy.
     pub buds_per_m2: f64,
-    /// Older leaves per square metre of canopy.
-    pub old_leaves_per_m2: f64,
     /// Camera travel per frame, metres.
     pub step_m: f64,
     /// Distance from the camera to the canopy point at the image centre, metres.
     pub view_distance_m: f64,
-    /// Colour sensor noise, grey levels (one sigma).
-    pub color_noise: f64,
+    /// The family each recording's look (colours, texture, light, clutter, shoot shapes)
+    /// is drawn from.
+    pub style: StyleFamily,
 }
 
 impl Default for SceneParams {
@@ -65,10 +67,9 @@ impl Default for SceneParams {
             noise_mm: 1.0,
             depth_unit_m: 0.001,
             buds_per_m2: 80.0,
-            old_leaves_per_m2: 60.0,
             step_m: 0.01,
             view_distance_m: 0.4,
-            color_noise: 2.0,
+            style: StyleFamily::Classic,
         }
     }
 }
@@ -136,6 +137,7 @@ pub struct SceneFrame {
 #[derive(Debug, Clone)]
 pub struct Scene {
     params: SceneParams,
+    style: Style,
     seed: u64,
     objects: Vec<Object>,
     elevation: f64,
@@ -151,17 +153,21 @@ fn canopy(phase: &[f64; 4], x: f64, y: f64) -> f64 {
         - 0.03 * (y / ROW_HALF_WIDTH).powi(2)
 }
 
-/// A cheap deterministic texture in 0..1 from a world position.
-fn texture(p: &Vector3<f64>) -> f64 {
-    let a = (p.x * 230.0).sin() * (p.y * 190.0 + p.z * 50.0).sin();
-    let b = (p.x * 61.0 + p.y * 47.0).sin() * (p.z * 83.0 + p.x * 17.0).cos();
-    0.5 + 0.3 * a + 0.2 * b
-}
-
 impl Scene {
     /// The recording of `seed`, long enough for `frames` frames.
     pub fn new(seed: u64, frames: usize, params: &SceneParams) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0xA076_1D64_78BD_642F) ^ 0x5EED);
+        // The style and the shapes it scales come from a stream of their own, so that the
+        // classic family's recordings are the same as before styles existed.
+        let mut style_rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9) ^ 0x57_11E);
+        let style = Style::draw(params.style, &mut style_rng);
+        let scale = |rng: &mut ChaCha8Rng, r: (f64, f64)| {
+            if r.1 > r.0 {
+                rng.random_range(r.0..r.1)
+            } else {
+                r.0
+            }
+        };
         let canopy_phase = [0, 1, 2, 3].map(|_| rng.random_range(0.0..std::f64::consts::TAU));
         let elevation = rng
             .random_range(ELEVATION_DEG.0..ELEVATION_DEG.1)
@@ -178,12 +184,14 @@ impl Scene {
         let area = length * 2.0 * ROW_HALF_WIDTH;
         let mut objects = Vec::new();
         let n_buds = (params.buds_per_m2 * area).round() as usize;
-        let n_old = (params.old_leaves_per_m2 * area).round() as usize;
+        let n_old = (style.old_leaves_per_m2 * area).round() as usize;
         for k in 0..n_buds + n_old {
             let bud = k < n_buds;
             let mut shoot = Shoot::random(&mut rng);
+            shoot.bud_r *= scale(&mut style_rng, style.bud_radius_scale);
+            shoot.leaf_width *= scale(&mut style_rng, style.leaf_width_scale);
             if !bud {
-                let s = rng.random_range(1.6..2.2);
+                let s = rng.random_range(style.old_leaf_scale.0..style.old_leaf_scale.1);
                 shoot.leaf_len *= s;
                 shoot.leaf_width *= s;
                 shoot.bud_len = 1.0;
@@ -229,6 +237,7 @@ impl Scene {
         }
         Self {
             params: *params,
+            style,
             seed,
             objects,
             elevation,
@@ -277,6 +286,7 @@ impl Scene {
     /// Renders frame `index` (deterministic: the same seed and index give the same frame).
     pub fn render(&self, index: usize) -> SceneFrame {
         let p = &self.params;
+        let st = &self.style;
         let cam = p.camera;
         let (w, h) = (cam.width as usize, cam.height as usize);
         let mut rng = ChaCha8Rng::seed_from_u64(
@@ -312,14 +322,18 @@ impl Scene {
                 }
                 let (q, color) = match hit {
                     Some(q) if q.y.abs() <= ROW_HALF_WIDTH => {
-                        let tex = texture(&q);
-                        (q, [0.16 + 0.10 * tex, 0.34 + 0.16 * tex, 0.10 + 0.06 * tex])
+                        let tex = st.texture(&q);
+                        (
+                            q,
+                            [0, 1, 2].map(|a| st.canopy[a] + st.canopy_texture[a] * tex),
+                        )
                     }
                     _ => {
                         let t = (GROUND_Z - c.z) / dir.z;
                         let q = c + dir * t;
-                        let tex = texture(&(q * 0.5));
-                        (q, [0.36 + 0.1 * tex, 0.28 + 0.08 * tex, 0.20 + 0.05 * tex])
+                        let tex = st.texture(&(q * 0.5));
+                        let g = st.ground;
+                        (q, [g[0] + 0.1 * tex, g[1] + 0.08 * tex, g[2] + 0.05 * tex])
                     }
                 };
                 let z = to_cam(&q).z;
@@ -377,13 +391,13 @@ impl Scene {
                     zbuf[i] = (q.z, *part);
                     owner[i] = k as u32 + 1;
                     let base = match (part, o.bud) {
-                        (Part::Bud, _) => [0.62, 0.70, 0.36],
-                        (Part::Leaf, true) => [0.36, 0.60, 0.18],
-                        (Part::Leaf, false) => [0.14, 0.30, 0.09],
-                        (Part::Stem, true) => [0.45, 0.55, 0.25],
-                        (Part::Stem, false) => [0.28, 0.30, 0.14],
+                        (Part::Bud, _) => st.bud,
+                        (Part::Leaf, true) => st.young_leaf,
+                        (Part::Leaf, false) => st.old_leaf,
+                        (Part::Stem, true) => st.young_stem,
+                        (Part::Stem, false) => st.old_stem,
                     };
-                    let tex = 0.9 + 0.2 * texture(&(wp * 3.0));
+                    let tex = 0.9 + 0.2 * st.texture(&(wp * 3.0));
                     albedo[i] = [0, 1, 2].map(|a| base[a] * o.tint[a] * tex);
                 }
             }
@@ -408,7 +422,7 @@ impl Scene {
             Vector3::new(f64::from(r[0]) * z, f64::from(r[1]) * z, z)
         };
         let mut rgb = vec![0u8; w * h * 3];
-        let noise = rand_distr::Normal::new(0.0, p.color_noise.max(1e-9)).expect("finite noise");
+        let noise = rand_distr::Normal::new(0.0, st.color_noise.max(1e-9)).expect("finite noise");
         for v in 0..h {
             for u in 0..w {
                 let i = v * w + u;
@@ -419,12 +433,12 @@ impl Scene {
                         Some(n) if (pu - p0).norm() < 0.01 && (pv - p0).norm() < 0.01 => {
                             // Facing the camera (normals point to negative z).
                             let n = if n.z > 0.0 { -n } else { n };
-                            0.35 + 0.75 * n.dot(&light).abs()
+                            st.ambient + st.diffuse * n.dot(&light).abs()
                         }
-                        _ => 0.6,
+                        _ => FLAT_SHADE,
                     }
                 } else {
-                    0.6
+                    FLAT_SHADE
                 };
                 for a in 0..3 {
                     let x = albedo[i][a] * shade * strength * 255.0
