@@ -3,7 +3,7 @@
 
     python models/train.py real OUT_DIR [--select-share 0.1] [--polygons]   # tea-shoot, split by source
     python models/train.py synth SIM_DIR OUT_DIR   # domain-randomized copy of `teabud synth dataset`
-    python models/train.py mix OUT_DIR --real REAL_DIR --synth SYNTH_DIR   # both, one data.yaml
+    python models/train.py mix OUT_DIR --real REAL_DIR --synth SYNTH_DIR [--synth ..]   # one data.yaml
     python models/train.py fit --cfg models/yolov5n-cam-bifpn-ghost.yaml --data DIR/data.yaml \
         --name NAME [--epochs 60] [--img 320] [--batch 16] [--nbs 64] [--project RUNS]
         # resumes PROJECT/NAME/weights/last.pt when it exists (stopped runs go on), --restart not to
@@ -159,13 +159,14 @@ def randomize_synth(sim, out, seed=0):
 
 
 def mix(out, real, synth):
-    """A data.yaml training on the real photos and the randomized synthetic frames together,
+    """A data.yaml training on the real photos and the randomized synthetic sets together,
     picking its best epoch on the real photos' ``select`` split; ``test`` is the real ``val``
     split the numbers are reported on."""
-    real, synth, out = Path(real).resolve(), Path(synth).resolve(), Path(out)
+    real, out = Path(real).resolve(), Path(out)
+    train = ", ".join(f"{d}/images/train" for d in [real, *(Path(s).resolve() for s in synth)])
     out.mkdir(parents=True, exist_ok=True)
     (out / "data.yaml").write_text(
-        f"train: [{real}/images/train, {synth}/images/train]\nval: {real}/images/select\n"
+        f"train: [{train}]\nval: {real}/images/select\n"
         f"test: {real}/images/val\nnc: 1\nnames: ['shoot']\n"
     )
     print(out / "data.yaml")
@@ -292,7 +293,7 @@ def main():
     m = sub.add_parser("mix")
     m.add_argument("out")
     m.add_argument("--real", required=True)
-    m.add_argument("--synth", required=True)
+    m.add_argument("--synth", action="append", required=True, help="a `train.py synth` directory (repeatable)")
     f = sub.add_parser("fit")
     f.add_argument("--cfg", required=True)
     f.add_argument("--data", required=True)

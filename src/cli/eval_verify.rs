@@ -11,6 +11,7 @@ use clap::Args;
 use teabud::config::Config;
 use teabud::eval::verify::{KindCounts, verify_check};
 use teabud::source::synth::scene::SceneParams;
+use teabud::source::synth::style::StyleFamily;
 
 #[derive(Args)]
 pub struct EvalVerifyCmd {
@@ -26,6 +27,9 @@ pub struct EvalVerifyCmd {
     /// Depth noise, mm (one sigma at 0.35 m).
     #[arg(long, default_value_t = 1.0)]
     noise: f64,
+    /// The look of the recordings (see `synth scene --style`).
+    #[arg(long, value_enum, default_value_t = StyleFamily::Classic)]
+    style: StyleFamily,
     /// Buds at least this visible are tried.
     #[arg(long = "min-visible", default_value_t = 0.5)]
     min_visible: f64,
@@ -59,6 +63,7 @@ impl EvalVerifyCmd {
         };
         let scene = SceneParams {
             noise_mm: self.noise,
+            style: self.style,
             ..SceneParams::default()
         };
         let pose = config

@@ -78,6 +78,9 @@ pub struct DecodedPng {
     pub bytes: Vec<u8>,
 }
 
+/// The most bytes one decoded image may take (256 MiB: an 8K 16-bit RGB frame fits).
+pub const MAX_IMAGE_BYTES: usize = 256 << 20;
+
 /// Decodes a PNG from any reader (a file, or the bytes of a recorded message).
 pub fn decode_png(input: impl std::io::Read + std::io::Seek) -> Result<DecodedPng, String> {
     let mut reader = png::Decoder::new(std::io::BufReader::new(input))
@@ -85,6 +88,15 @@ pub fn decode_png(input: impl std::io::Read + std::io::Seek) -> Result<DecodedPn
         .map_err(|e| e.to_string())?;
     let (color, bits) = reader.output_color_type();
     let size = reader.output_buffer_size().ok_or("image too large")?;
+    // The header's size is checked before allocating: a corrupt or hostile header claiming
+    // 10 000 x 2^31 pixels must be an error, not an allocation failure.
+    if size > MAX_IMAGE_BYTES {
+        let i = reader.info();
+        return Err(format!(
+            "header claims {} x {} pixels ({size} bytes), more than the {MAX_IMAGE_BYTES} bytes an image may take",
+            i.width, i.height
+        ));
+    }
     let mut bytes = vec![0; size];
     let info = reader.next_frame(&mut bytes).map_err(|e| e.to_string())?;
     bytes.truncate(info.buffer_size());
@@ -191,6 +203,7 @@ pub fn read_rgb_image(path: impl AsRef<Path>) -> Result<(u32, u32, Vec<u8>), Ima
         message,
     };
     let mut dec = jpeg_decoder::Decoder::new(&bytes[..]);
+    dec.set_max_decoding_buffer_size(MAX_IMAGE_BYTES);
     let pixels = dec.decode().map_err(|e| jpeg(e.to_string()))?;
     let info = dec.info().ok_or_else(|| jpeg("no image header".into()))?;
     let rgb = match info.pixel_format {
@@ -358,6 +371,48 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("none.jpg"), "{e}");
+    }
+
+    /// CRC-32 (ISO-HDLC, as PNG chunks use).
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = !0u32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    (c >> 1) ^ 0xEDB8_8320
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+
+    /// A PNG whose header claims 10 000 x (2^31 - 1) pixels (valid CRC): an error naming
+    /// the size, before anything that size is allocated.
+    #[test]
+    fn a_png_header_claiming_a_huge_image_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("huge.depth.png");
+        let img = DepthImage {
+            width: 1,
+            height: 1,
+            data: vec![7],
+        };
+        write_depth_png(&path, &img).unwrap();
+        let mut b = std::fs::read(&path).unwrap();
+        assert_eq!(&b[12..16], b"IHDR");
+        b[16..20].copy_from_slice(&10_000u32.to_be_bytes());
+        b[20..24].copy_from_slice(&(i32::MAX as u32).to_be_bytes());
+        let crc = crc32(&b[12..29]);
+        b[29..33].copy_from_slice(&crc.to_be_bytes());
+        std::fs::write(&path, &b).unwrap();
+        let e = read_depth_png(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("huge.depth.png") && e.contains("10000 x 2147483647"),
+            "{e}"
+        );
     }
 
     #[test]

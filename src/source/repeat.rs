@@ -18,6 +18,8 @@ pub struct Repeat {
     first_ms: Option<f64>,
     last_ms: f64,
     step_ms: f64,
+    /// Frames the current pass has given.
+    in_pass: u64,
 }
 
 impl Repeat {
@@ -36,6 +38,7 @@ impl Repeat {
             first_ms: None,
             last_ms: 0.0,
             step_ms: 0.0,
+            in_pass: 0,
         })
     }
 }
@@ -49,6 +52,7 @@ impl FrameSource for Repeat {
         loop {
             match self.current.next_frame() {
                 Some(Ok(mut f)) => {
+                    self.in_pass += 1;
                     let ts = f.depth_timestamp_ms;
                     let first = *self.first_ms.get_or_insert(ts);
                     if self.pass == 0 {
@@ -68,9 +72,12 @@ impl FrameSource for Repeat {
                 Some(Err(e)) => return Some(Err(e)),
                 None => {
                     self.pass += 1;
-                    if self.times != 0 && self.pass >= self.times {
+                    // A pass without a frame: the recording is empty, and playing it again
+                    // (forever, with times 0) would only spin.
+                    if self.in_pass == 0 || (self.times != 0 && self.pass >= self.times) {
                         return None;
                     }
+                    self.in_pass = 0;
                     let span = self.last_ms - self.first_ms.unwrap_or(0.0) + self.step_ms;
                     self.offset_ms += span.max(1.0);
                     match open(&self.path) {
@@ -102,5 +109,20 @@ mod tests {
         assert!(ts.windows(2).all(|w| w[1] > w[0]), "{ts:?}");
         let step = ts[1] - ts[0];
         assert!((ts[4] - ts[3] - step).abs() < 1e-6, "{ts:?}");
+    }
+
+    /// An empty recording played forever ends at once instead of spinning.
+    #[test]
+    fn an_empty_recording_played_forever_ends() {
+        let dir = tempfile::tempdir().unwrap();
+        let sample = concat!(env!("CARGO_MANIFEST_DIR"), "/samples/field");
+        std::fs::copy(
+            format!("{sample}/camera.json"),
+            dir.path().join("camera.json"),
+        )
+        .unwrap();
+        std::fs::write(dir.path().join("frames.jsonl"), "").unwrap();
+        let mut r = Repeat::open(dir.path(), 0).unwrap();
+        assert!(r.next_frame().is_none());
     }
 }
