@@ -316,7 +316,9 @@ fn decode_image(stream: Stream, data: &[u8]) -> Result<Image, String> {
     let pixels = m.bytes()?;
     let (w, h) = (width as usize, height as usize);
     let need = |bpp: usize| -> Result<(), String> {
-        if step < w * bpp || pixels.len() < step * h {
+        let fits = w.checked_mul(bpp).is_some_and(|row| step >= row)
+            && step.checked_mul(h).is_some_and(|n| pixels.len() >= n);
+        if !fits {
             Err(format!(
                 "{encoding} image {width}x{height} with step {step} has only {} bytes",
                 pixels.len()
@@ -745,8 +747,17 @@ impl BagSource {
     }
 }
 
+/// The largest chunk a bag may claim, decompressed (ROS writes 768 KiB, librealsense a few
+/// MiB): a header claiming more is corrupt or a decompression bomb.
+const MAX_CHUNK_BYTES: u32 = 256 << 20;
+
 fn decompress(kind: &[u8], data: Vec<u8>, size: u32) -> Result<Vec<u8>, String> {
     let name = String::from_utf8_lossy(kind).into_owned();
+    if size > MAX_CHUNK_BYTES {
+        return Err(format!(
+            "{name} chunk claims {size} bytes decompressed, more than the {MAX_CHUNK_BYTES} allowed"
+        ));
+    }
     let mut out = Vec::with_capacity((size as usize).min(64 << 20));
     match kind {
         b"none" => {
@@ -833,5 +844,35 @@ mod tests {
         assert_eq!(fields[0], (b"op".to_vec(), vec![2]));
         assert!(parse_fields(&h[..h.len() - 1]).is_err());
         assert!(parse_fields(&[3, 0, 0, 0, b'a', b'b', b'c']).is_err());
+    }
+
+    /// A chunk header claiming 4 GiB decompressed is refused before anything is
+    /// decompressed or reserved; one whose data decompresses to another size is named.
+    #[test]
+    fn chunk_sizes_are_checked() {
+        let e = decompress(b"lz4", vec![0; 16], u32::MAX).unwrap_err();
+        assert!(e.contains("4294967295") && e.contains("allowed"), "{e}");
+        let e = decompress(b"none", vec![0; 16], 17).unwrap_err();
+        assert!(e.contains("16 bytes says 17"), "{e}");
+        assert_eq!(decompress(b"none", vec![1; 4], 4).unwrap(), vec![1; 4]);
+    }
+
+    /// An image message whose size and row step overflow on multiplication is an error.
+    #[test]
+    fn image_sizes_that_overflow_are_refused() {
+        let mut m = Vec::new();
+        m.extend_from_slice(&0u32.to_le_bytes()); // seq
+        m.extend_from_slice(&0u32.to_le_bytes()); // stamp secs
+        m.extend_from_slice(&0u32.to_le_bytes()); // stamp nsecs
+        m.extend_from_slice(&0u32.to_le_bytes()); // frame_id ""
+        m.extend_from_slice(&u32::MAX.to_le_bytes()); // height
+        m.extend_from_slice(&u32::MAX.to_le_bytes()); // width
+        m.extend_from_slice(&6u32.to_le_bytes());
+        m.extend_from_slice(b"mono16");
+        m.push(0); // little endian
+        m.extend_from_slice(&u32::MAX.to_le_bytes()); // step
+        m.extend_from_slice(&4u32.to_le_bytes());
+        m.extend_from_slice(&[0; 4]);
+        assert!(decode_image(Stream::Depth, &m).is_err());
     }
 }
