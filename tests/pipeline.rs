@@ -342,6 +342,32 @@ fn lossless_replays_are_identical_apart_from_timing() {
     assert_eq!(runs[0], runs[1]);
 }
 
+/// The default config and the shipped model, lossless: the same records run after run and
+/// with one worker or two, whatever the machine's load (the searches stop on their
+/// iteration limit, not on the clock).
+#[test]
+fn lossless_replays_with_the_default_config_reproduce_with_any_worker_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut runs = Vec::new();
+    for (k, workers) in [1, 2, 2].into_iter().enumerate() {
+        let config = dir.path().join(format!("teabud{k}.toml"));
+        std::fs::write(&config, format!("[pipeline]\nworkers = {workers}\n")).unwrap();
+        let out = dir.path().join(format!("run{k}.jsonl"));
+        let o = teabud()
+            .args(["replay", sample().to_str().unwrap(), "--quiet"])
+            .args(["--config", config.to_str().unwrap()])
+            .args(["--output", &format!("jsonl:{}", out.display())])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        runs.push(without_timing(&out));
+    }
+    assert_eq!(runs[0].len(), 4);
+    assert!(runs[0].iter().any(|f| f["buds"][0]["pose"].is_object()));
+    assert_eq!(runs[0], runs[1], "1 worker against 2");
+    assert_eq!(runs[1], runs[2], "2 workers twice");
+}
+
 #[test]
 fn sigterm_mid_run_loses_no_pose_already_computed() {
     let dir = tempfile::tempdir().unwrap();

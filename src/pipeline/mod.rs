@@ -318,7 +318,7 @@ pub fn run(
         });
         for _ in 0..workers {
             let (jobs, out) = (job_rx.clone(), sink_tx.clone());
-            s.spawn(move || worker_stage(jobs, out, config, options.keep_clouds));
+            s.spawn(move || worker_stage(jobs, out, config, policy, options.keep_clouds));
         }
         drop((job_rx, sink_tx));
         let tally = sink_stage(sink_rx, sinks, &names, config, policy, stop);
@@ -542,8 +542,19 @@ fn detect_stage(
     hurried_frames
 }
 
+/// The pose search's time limit under the lossless policy: none a search reaches, so that
+/// it stops on its iteration limit alone and a replay's results do not depend on the
+/// machine's speed or load (its time is still measured against `[budget]`).
+const LOSSLESS_POSE_BUDGET: Duration = Duration::from_secs(3600);
+
 /// Extraction and pose of one bud at a time, buffers reused across buds.
-fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, keep_clouds: bool) {
+fn worker_stage(
+    jobs: Receiver<BudJob>,
+    sink: Sender<ToSink>,
+    config: &Config,
+    policy: Policy,
+    keep_clouds: bool,
+) {
     let mut extractor = Extractor::new();
     let mut estimator = PoseEstimator::new();
     let mut cloud: Vec<Point> = Vec::new();
@@ -589,10 +600,16 @@ fn worker_stage(jobs: Receiver<BudJob>, sink: Sender<ToSink>, config: &Config, k
             Err(e) => record.no_pose = Some(format!("no cloud: {e}")),
             Ok(_) => {
                 record.cloud_points = cloud.len();
-                // The bud's budget, or what is left of the frame's, with 1 ms at least so a
-                // late frame still gets the best of a short search.
-                let left = ctx.deadline.saturating_duration_since(t1);
-                let budget = pose_budget.min(left).max(Duration::from_millis(1));
+                // Live: the bud's budget, or what is left of the frame's, with 1 ms at least
+                // so a late frame still gets the best of a short search. Lossless: the
+                // iteration limit alone.
+                let budget = match policy {
+                    Policy::Live => {
+                        let left = ctx.deadline.saturating_duration_since(t1);
+                        pose_budget.min(left).max(Duration::from_millis(1))
+                    }
+                    Policy::Lossless => LOSSLESS_POSE_BUDGET,
+                };
                 let params = crate::pose::PoseParams {
                     up: ctx.up,
                     up_measured: ctx.up_measured,
