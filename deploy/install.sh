@@ -53,10 +53,12 @@ install -m 0644 "$here/deploy/teabud.service" "$root/etc/systemd/system/teabud.s
 install -m 0644 "$here/deploy/99-realsense-libusb.rules" "$root/etc/udev/rules.d/99-realsense-libusb.rules"
 install -m 0644 "$here/docs/deploy.md" "$here/docs/output.md" "$root/usr/local/share/doc/teabud/"
 if [ ! -f "$root/etc/teabud/teabud.toml" ]; then
-    # The documented default, pointed at the installed model and sample.
+    # The documented default, pointed at the installed model, reading the camera: a robot
+    # never sends poses from a recording unless its config asks for one (the sample is
+    # installed for `input = "recording"` trials, played once).
     sed -e "s|^model = .*|model = \"/usr/local/share/teabud/models/$(basename "$model")\"|" \
+        -e "s|^input = .*|input = \"camera\"|" \
         -e "s|^recording = .*|recording = \"/usr/local/share/teabud/field\"|" \
-        -e "s|^repeat = .*|repeat = 0|" \
         "$here/deploy/teabud.toml" > "$root/etc/teabud/teabud.toml"
 fi
 # Check the config with the installed binary when it runs here (not for a cross-built one).

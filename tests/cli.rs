@@ -924,4 +924,13 @@ fn udp_to_a_port_nobody_listens_on_loses_nothing_else() {
     );
     let lines = std::fs::read_to_string(&file).unwrap();
     assert_eq!(lines.lines().count(), 4, "{lines}");
+    // Every record says it is a replay, and of what.
+    for l in lines.lines() {
+        let v: serde_json::Value = serde_json::from_str(l).unwrap();
+        assert_eq!(v["source"], "replay");
+        assert!(
+            v["recording"].as_str().unwrap().ends_with("samples/field"),
+            "{v}"
+        );
+    }
 }

@@ -222,6 +222,7 @@ impl ReplayCmd {
             fps: self.fps,
             keep_clouds: self.save_clouds.is_some(),
             max_frames: self.args.max_frames,
+            recording: Some(self.args.recording.display().to_string()),
             ..Default::default()
         };
         let stop = stop_on_signals()?;
@@ -240,8 +241,11 @@ impl RunCmd {
             sinks.push(o.parse::<OutputSpec>()?.open()?);
         }
         // A recording is paced at its timestamps; the camera paces itself.
+        let live = config.source.input == teabud::config::SourceInput::Camera;
         let options = RunOptions {
-            realtime: config.source.input == teabud::config::SourceInput::Recording,
+            realtime: !live,
+            live,
+            recording: (!live).then(|| config.source.recording.display().to_string()),
             ..Default::default()
         };
         let stop = stop_on_signals()?;
@@ -326,6 +330,7 @@ impl EvalReplayCmd {
             up_by_seq: truth.frames.iter().map(|f| (f.seq, f.up)).collect(),
             max_frames: self.args.max_frames,
             keep_clouds: self.breakdown || self.save_matched.is_some(),
+            recording: Some(self.args.recording.display().to_string()),
             ..Default::default()
         };
         let stop = stop_on_signals()?;

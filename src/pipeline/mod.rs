@@ -213,6 +213,11 @@ pub struct RunOptions {
     pub up_by_seq: HashMap<u64, [f64; 3]>,
     /// Stop after this many frames read.
     pub max_frames: Option<u64>,
+    /// The frames come from the live camera (records say `source: live`); otherwise they
+    /// are a replay (`source: replay`) of `recording`.
+    pub live: bool,
+    /// The recording replayed, named in every record.
+    pub recording: Option<String>,
 }
 
 /// A frame as read, with the instant it was read.
@@ -486,6 +491,12 @@ fn detect_stage(
                 "base"
             } else {
                 "camera"
+            },
+            source: if options.live { "live" } else { "replay" },
+            recording: if options.live {
+                None
+            } else {
+                options.recording.clone()
             },
             error,
             buds: Vec::new(),

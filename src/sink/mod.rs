@@ -32,6 +32,11 @@ pub struct FrameRecord {
     /// Frame of the poses: `camera` (x right, y down, z forward) or `base` (the robot base,
     /// through `output.camera_to_base`).
     pub frame: &'static str,
+    /// Where the frame came from: `live` (the camera) or `replay` (a recording), so that an
+    /// arm controller can refuse targets that are not in front of it now.
+    pub source: &'static str,
+    /// The recording's path, for a replay.
+    pub recording: Option<String>,
     /// Why the frame gave no detections, when it failed (no colour, a model error).
     pub error: Option<String>,
     /// The buds, in detection order (score, high first).
@@ -385,6 +390,8 @@ mod tests {
                 depth_timestamp_ms: 1.0,
                 color_timestamp_ms: Some(1.0),
                 frame: "camera",
+                source: "replay",
+                recording: None,
                 error: None,
                 buds: vec![bud; buds],
                 times_ms: FrameTimes::default(),
