@@ -509,3 +509,56 @@ fn paced_replay_of_absurd_timestamps_ends() {
     assert_eq!((s.captured, s.processed), (4, 4));
     assert_eq!(out.0.lock().unwrap().len(), 4);
 }
+
+/// A worker that panics on one bud: that bud's record says so, the frame completes, the
+/// summary counts it, and every other bud and frame is as in a run without the fault.
+#[test]
+fn a_worker_panic_fails_one_bud_and_the_run_goes_on() {
+    let run_with = |inject: Option<(u64, usize)>| {
+        let out = Collect::default();
+        let options = RunOptions {
+            policy: Some(Policy::Lossless),
+            inject_panic: inject,
+            ..Default::default()
+        };
+        let s = run(
+            Box::new(Frames::new(4, 33.0)),
+            slow(0),
+            &Config::default(),
+            &options,
+            vec![Box::new(out.clone())],
+            &AtomicBool::new(false),
+        );
+        let frames: Vec<_> = out
+            .0
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|f| f.record.clone())
+            .collect();
+        (s, frames)
+    };
+    let (clean, base) = run_with(None);
+    let (s, faulty) = run_with(Some((1, 0)));
+    assert_eq!((s.captured, s.processed, s.bud_errors), (4, 4, 1));
+    assert_eq!(clean.bud_errors, 0);
+    let failed = &faulty[1].buds[0];
+    assert!(failed.pose.is_none(), "{failed:?}");
+    assert!(
+        failed.no_pose.as_deref().unwrap().contains("panicked"),
+        "{failed:?}"
+    );
+    // Everything else as without the fault (lossless: the records reproduce).
+    let strip = |mut f: Vec<teabud::sink::FrameRecord>| {
+        for r in &mut f {
+            r.times_ms = Default::default();
+            for b in &mut r.buds {
+                b.times_ms = Default::default();
+            }
+        }
+        f
+    };
+    let (mut a, b) = (strip(base), strip(faulty));
+    a[1].buds[0] = b[1].buds[0].clone();
+    assert_eq!(a, b);
+}

@@ -499,7 +499,7 @@ fn print_summary(s: &RunSummary) {
         )
     };
     eprintln!(
-        "frames: {} captured, {} processed, {} dropped{}{}; {} buds, {} poses ({} cut short by the budget); {:.1} frames/s over {:.1} s",
+        "frames: {} captured, {} processed, {} dropped{}{}; {} buds{}, {} poses ({} cut short by the budget); {:.1} frames/s over {:.1} s",
         s.captured,
         s.processed,
         s.dropped,
@@ -517,6 +517,11 @@ fn print_summary(s: &RunSummary) {
             String::new()
         },
         s.buds,
+        if s.bud_errors > 0 {
+            format!(" ({} failed: a worker panicked)", s.bud_errors)
+        } else {
+            String::new()
+        },
         s.poses,
         s.truncated,
         s.fps,

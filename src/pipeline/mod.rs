@@ -218,6 +218,8 @@ pub struct RunOptions {
     pub live: bool,
     /// The recording replayed, named in every record.
     pub recording: Option<String>,
+    /// Fault injection for tests: the worker panics on bud `(frame index, bud id)`.
+    pub inject_panic: Option<(u64, usize)>,
 }
 
 /// A frame as read, with the instant it was read.
@@ -263,6 +265,8 @@ struct BudResult {
     record: BudRecord,
     cloud: Option<BudCloud>,
     pose: Option<Pose>,
+    /// The worker panicked on this bud (its record says so).
+    panicked: bool,
 }
 
 enum ToSink {
@@ -275,6 +279,7 @@ enum ToSink {
 struct Tally {
     processed: u64,
     frame_errors: u64,
+    bud_errors: u64,
     buds: u64,
     poses: u64,
     truncated: u64,
@@ -323,7 +328,7 @@ pub fn run(
         });
         for _ in 0..workers {
             let (jobs, out) = (job_rx.clone(), sink_tx.clone());
-            s.spawn(move || worker_stage(jobs, out, config, policy, options.keep_clouds));
+            s.spawn(move || worker_stage(jobs, out, config, policy, options));
         }
         drop((job_rx, sink_tx));
         let tally = sink_stage(sink_rx, sinks, &names, config, policy, stop);
@@ -341,6 +346,7 @@ pub fn run(
         processed: tally.processed,
         dropped,
         frame_errors: tally.frame_errors,
+        bud_errors: tally.bud_errors,
         buds: tally.buds,
         poses: tally.poses,
         truncated: tally.truncated,
@@ -558,59 +564,86 @@ fn detect_stage(
 /// machine's speed or load (its time is still measured against `[budget]`).
 const LOSSLESS_POSE_BUDGET: Duration = Duration::from_secs(3600);
 
-/// Extraction and pose of one bud at a time, buffers reused across buds.
-fn worker_stage(
-    jobs: Receiver<BudJob>,
-    sink: Sender<ToSink>,
-    config: &Config,
+/// A bud's record before extraction: the detection, nothing measured.
+fn bud_record(id: usize, det: &Detection) -> BudRecord {
+    BudRecord {
+        id,
+        class_id: det.class_id,
+        class: String::new(),
+        score: det.score,
+        bbox: det.bbox,
+        cloud_points: 0,
+        points_used: 0,
+        pose: None,
+        loss: None,
+        iterations: 0,
+        truncated: false,
+        trimmed: 0,
+        stem_support: None,
+        stem_hidden: false,
+        no_pose: None,
+        confidence: None,
+        rejected: None,
+        evidence: None,
+        times_ms: BudTimes::default(),
+    }
+}
+
+/// One worker's state: the extraction and pose buffers it reuses across buds.
+struct Worker<'a> {
+    config: &'a Config,
     policy: Policy,
     keep_clouds: bool,
-) {
-    let mut extractor = Extractor::new();
-    let mut estimator = PoseEstimator::new();
-    let mut cloud: Vec<Point> = Vec::new();
-    let mut scratch: Vec<f32> = Vec::new();
-    let pose_budget = Duration::from_secs_f64(config.budget.pose_ms / 1e3);
-    for BudJob { ctx, id, det } in jobs {
-        let _span = info_span!("bud", index = ctx.index, id).entered();
+    pose_budget: Duration,
+    extractor: Extractor,
+    estimator: PoseEstimator,
+    cloud: Vec<Point>,
+    scratch: Vec<f32>,
+}
+
+impl<'a> Worker<'a> {
+    fn new(config: &'a Config, policy: Policy, keep_clouds: bool) -> Self {
+        Self {
+            config,
+            policy,
+            keep_clouds,
+            pose_budget: Duration::from_secs_f64(config.budget.pose_ms / 1e3),
+            extractor: Extractor::new(),
+            estimator: PoseEstimator::new(),
+            cloud: Vec::new(),
+            scratch: Vec::new(),
+        }
+    }
+
+    /// Extraction, pose and verification of one bud: its record, its cloud when kept, its
+    /// camera-frame pose when it is a target.
+    fn bud(&mut self, job: &BudJob) -> (BudRecord, Option<BudCloud>, Option<Pose>) {
+        let (config, policy, keep_clouds, pose_budget) =
+            (self.config, self.policy, self.keep_clouds, self.pose_budget);
         let t0 = Instant::now();
+        let BudJob { ctx, id, det } = job;
+        let (id, det) = (*id, *det);
         let view = DepthView {
             data: &ctx.depth,
             scale: ctx.depth_scale,
             rgb: ctx.color.as_deref().map(|c| c.rgb.as_slice()),
             up: Some(ctx.up),
         };
-        let extracted = extractor.extract(view, &ctx.camera, det.bbox, &config.extract, &mut cloud);
+        let extracted = self.extractor.extract(
+            view,
+            &ctx.camera,
+            det.bbox,
+            &config.extract,
+            &mut self.cloud,
+        );
         let t1 = Instant::now();
-        let mut record = BudRecord {
-            id,
-            class_id: det.class_id,
-            class: String::new(),
-            score: det.score,
-            bbox: det.bbox,
-            cloud_points: 0,
-            points_used: 0,
-            pose: None,
-            loss: None,
-            iterations: 0,
-            truncated: false,
-            trimmed: 0,
-            stem_support: None,
-            stem_hidden: false,
-            no_pose: None,
-            confidence: None,
-            rejected: None,
-            evidence: None,
-            times_ms: BudTimes {
-                extract: (t1 - t0).as_secs_f64() * 1e3,
-                pose: 0.0,
-            },
-        };
+        let mut record = bud_record(id, &det);
+        record.times_ms.extract = (t1 - t0).as_secs_f64() * 1e3;
         let (mut kept, mut pose) = (None, None);
         match extracted {
             Err(e) => record.no_pose = Some(format!("no cloud: {e}")),
             Ok(_) => {
-                record.cloud_points = cloud.len();
+                record.cloud_points = self.cloud.len();
                 // Live: the bud's budget, or what is left of the frame's, with 1 ms at least
                 // so a late frame still gets the best of a short search. Lossless: the
                 // iteration limit alone.
@@ -626,7 +659,7 @@ fn worker_stage(
                     up_measured: ctx.up_measured,
                     ..config.pose.params(budget)
                 };
-                match estimator.estimate(&cloud, &params) {
+                match self.estimator.estimate(&self.cloud, &params) {
                     Ok(e) => {
                         record.points_used = e.points_used;
                         record.loss = e.loss;
@@ -636,9 +669,14 @@ fn worker_stage(
                         record.stem_support = e.stem_support;
                         record.stem_hidden = e.stem_hidden;
                         let focal = [ctx.camera.fx, ctx.camera.fy];
-                        let used = estimator.used_cloud();
-                        let ev =
-                            Evidence::measure(used, &e.vertices, det.bbox, focal, &mut scratch);
+                        let used = self.estimator.used_cloud();
+                        let ev = Evidence::measure(
+                            used,
+                            &e.vertices,
+                            det.bbox,
+                            focal,
+                            &mut self.scratch,
+                        );
                         let verdict = ev.map(|ev| {
                             verify(
                                 det.score,
@@ -662,9 +700,9 @@ fn worker_stage(
                         }
                         if keep_clouds {
                             kept = Some(BudCloud {
-                                points: estimator.used_cloud().to_vec(),
+                                points: self.estimator.used_cloud().to_vec(),
                                 vertices: e.vertices.to_vec(),
-                                extracted: cloud.clone(),
+                                extracted: self.cloud.clone(),
                             });
                         }
                     }
@@ -673,12 +711,53 @@ fn worker_stage(
                 record.times_ms.pose = t1.elapsed().as_secs_f64() * 1e3;
             }
         }
+        (record, kept, pose)
+    }
+}
+
+/// Extraction and pose of one bud at a time, buffers reused across buds. A panic while a
+/// bud is worked on (a bug, or `RunOptions::inject_panic`) becomes that bud's error record,
+/// counted in the summary; the worker starts afresh and goes on.
+fn worker_stage(
+    jobs: Receiver<BudJob>,
+    sink: Sender<ToSink>,
+    config: &Config,
+    policy: Policy,
+    options: &RunOptions,
+) {
+    let mut worker = Worker::new(config, policy, options.keep_clouds);
+    for job in jobs {
+        let _span = info_span!("bud", index = job.ctx.index, id = job.id).entered();
+        let inject = options.inject_panic == Some((job.ctx.index, job.id));
+        let done = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            if inject {
+                panic!("fault injected by RunOptions::inject_panic");
+            }
+            worker.bud(&job)
+        }));
+        let (record, kept, pose, panicked) = match done {
+            Ok((record, kept, pose)) => (record, kept, pose, false),
+            Err(payload) => {
+                let why = payload
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| payload.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "a panic".into());
+                warn!(index = job.ctx.index, id = job.id, %why, "bud failed: worker panicked");
+                // Its buffers may be half-written: start afresh.
+                worker = Worker::new(config, policy, options.keep_clouds);
+                let mut record = bud_record(job.id, &job.det);
+                record.no_pose = Some(format!("error: the worker panicked: {why}"));
+                (record, None, None, true)
+            }
+        };
         let result = BudResult {
-            index: ctx.index,
-            id,
+            index: job.ctx.index,
+            id: job.id,
             record,
             cloud: kept,
             pose,
+            panicked,
         };
         if sink.send(ToSink::Bud(Box::new(result))).is_err() {
             return;
@@ -826,6 +905,7 @@ fn assemble(p: Pending, names: &[String], config: &Config, t: &mut Tally) -> Fra
             rec.pose = Some(to_base(pose, tf));
         }
         t.buds += 1;
+        t.bud_errors += u64::from(r.panicked);
         t.poses += u64::from(rec.pose.is_some());
         t.truncated += u64::from(rec.truncated);
         record.buds.push(rec);

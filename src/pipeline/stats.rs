@@ -145,6 +145,8 @@ pub struct RunSummary {
     pub dropped: u64,
     /// Processed frames that failed as a whole (no colour, a model error).
     pub frame_errors: u64,
+    /// Buds whose worker panicked (their record says `error: ...`; the run went on).
+    pub bud_errors: u64,
     /// Detections.
     pub buds: u64,
     /// Buds with a pose.
