@@ -562,3 +562,56 @@ fn a_worker_panic_fails_one_bud_and_the_run_goes_on() {
     a[1].buds[0] = b[1].buds[0].clone();
     assert_eq!(a, b);
 }
+
+/// The true boxes, except that detection panics on the second frame.
+struct PanicsOnce {
+    inner: TruthDetect,
+    calls: usize,
+}
+
+impl Detect for PanicsOnce {
+    fn names(&self) -> &[String] {
+        self.inner.names()
+    }
+
+    fn detect(
+        &mut self,
+        frame: &RgbdFrame,
+        hurry: bool,
+        out: &mut Detections,
+    ) -> Result<bool, String> {
+        self.calls += 1;
+        if self.calls == 2 {
+            panic!("injected detector fault");
+        }
+        self.inner.detect(frame, hurry, out)
+    }
+}
+
+/// A detector that panics on a frame fails that frame (its record says why) and the run
+/// goes on with the next.
+#[test]
+fn a_detector_panic_fails_one_frame_and_the_run_goes_on() {
+    let out = Collect::default();
+    let options = RunOptions {
+        policy: Some(Policy::Lossless),
+        ..Default::default()
+    };
+    let s = run(
+        Box::new(Frames::new(4, 33.0)),
+        Box::new(PanicsOnce {
+            inner: TruthDetect::new(&truth(), 0.3),
+            calls: 0,
+        }),
+        &Config::default(),
+        &options,
+        vec![Box::new(out.clone())],
+        &AtomicBool::new(false),
+    );
+    assert_eq!((s.captured, s.processed, s.frame_errors), (4, 4, 1));
+    let frames = out.0.lock().unwrap();
+    let error = frames[1].record.error.as_deref().unwrap_or_default();
+    assert!(error.contains("detector panicked"), "{error}");
+    assert!(frames[1].record.buds.is_empty());
+    assert!(!frames[2].record.buds.is_empty() && frames[2].record.error.is_none());
+}

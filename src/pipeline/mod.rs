@@ -472,12 +472,21 @@ fn detect_stage(
         let t0 = Instant::now();
         // Behind: a frame waits for detection, or buds of an earlier one wait for a worker.
         let hurry = policy == Policy::Live && (!frames.is_empty() || !jobs.is_empty());
-        let mut error = match detect.detect(&frame, hurry, &mut dets) {
-            Ok(hurried) => {
+        // A detector that panics fails this frame (an error record), not the run.
+        let detected = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            detect.detect(&frame, hurry, &mut dets)
+        }));
+        let mut error = match detected {
+            Ok(Ok(hurried)) => {
                 hurried_frames += u64::from(hurried);
                 None
             }
-            Err(e) => Some(e),
+            Ok(Err(e)) => Some(e),
+            Err(payload) => {
+                let why = panic_message(payload.as_ref());
+                warn!(index, %why, "frame failed: the detector panicked");
+                Some(format!("the detector panicked: {why}"))
+            }
         };
         if let Err(e) = frame.align_to_color(&mut aligner) {
             error.get_or_insert(format!("depth alignment: {e}"));
@@ -738,11 +747,7 @@ fn worker_stage(
         let (record, kept, pose, panicked) = match done {
             Ok((record, kept, pose)) => (record, kept, pose, false),
             Err(payload) => {
-                let why = payload
-                    .downcast_ref::<&str>()
-                    .map(|s| s.to_string())
-                    .or_else(|| payload.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "a panic".into());
+                let why = panic_message(payload.as_ref());
                 warn!(index = job.ctx.index, id = job.id, %why, "bud failed: worker panicked");
                 // Its buffers may be half-written: start afresh.
                 worker = Worker::new(config, policy, options.keep_clouds);
@@ -763,6 +768,15 @@ fn worker_stage(
             return;
         }
     }
+}
+
+/// The message a panic carried.
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic".into())
 }
 
 /// A camera-frame pose as a record.
