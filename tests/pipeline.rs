@@ -615,3 +615,45 @@ fn a_detector_panic_fails_one_frame_and_the_run_goes_on() {
     assert!(frames[1].record.buds.is_empty());
     assert!(!frames[2].record.buds.is_empty() && frames[2].record.error.is_none());
 }
+
+/// The sample's frames, then a panic in the source itself.
+struct PanickingSource(Frames);
+
+impl FrameSource for PanickingSource {
+    fn info(&self) -> &StreamInfo {
+        self.0.info()
+    }
+
+    fn next_frame(&mut self) -> Option<Result<RgbdFrame, SourceError>> {
+        match self.0.next_frame() {
+            None => panic!("injected source fault"),
+            f => f,
+        }
+    }
+}
+
+/// A stage thread that dies ends the run with its error, and the frames before it are
+/// delivered: no hang, no lost result.
+#[test]
+fn a_source_that_dies_ends_the_run_with_its_error() {
+    let out = Collect::default();
+    let options = RunOptions {
+        policy: Some(Policy::Lossless),
+        ..Default::default()
+    };
+    let s = run(
+        Box::new(PanickingSource(Frames::new(3, 33.0))),
+        slow(0),
+        &Config::default(),
+        &options,
+        vec![Box::new(out.clone())],
+        &AtomicBool::new(false),
+    );
+    let e = s.stage_error.as_deref().unwrap_or_default();
+    assert!(
+        e.contains("source stage died") && e.contains("injected source fault"),
+        "{e}"
+    );
+    assert_eq!(s.processed, 3);
+    assert_eq!(out.0.lock().unwrap().len(), 3);
+}

@@ -481,6 +481,9 @@ fn finish(summary: &RunSummary, json: Option<&Path>) -> anyhow::Result<ExitCode>
         std::fs::write(p, serde_json::to_string_pretty(summary)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
+    if let Some(e) = &summary.stage_error {
+        anyhow::bail!("{e}");
+    }
     if let Some(e) = &summary.sink_error {
         anyhow::bail!("an output failed: {e}");
     }

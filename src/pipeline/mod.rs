@@ -310,12 +310,19 @@ pub fn run(
     let (sink_tx, sink_rx) = bounded::<ToSink>(1024);
     let names: Vec<String> = detect.names().to_vec();
 
-    let (source_end, hurried, tally) = std::thread::scope(|s| {
-        let drop_rx = frame_rx.clone();
+    // Set when the detection stage ends, however it ends (a panic included), so that the
+    // source never waits for ever on a stage that is gone.
+    let detector_gone = AtomicBool::new(false);
+    let (source_end, detect_end, tally) = std::thread::scope(|s| {
+        // Only the live policy drops waiting frames; a lossless source holds no receiver,
+        // so its send fails when the detector's is gone.
+        let drop_rx = (policy == Policy::Live).then(|| frame_rx.clone());
+        let gone = &detector_gone;
         let source_thread =
-            s.spawn(move || source_stage(source, frame_tx, drop_rx, policy, options, stop));
+            s.spawn(move || source_stage(source, frame_tx, drop_rx, policy, options, stop, gone));
         let detect_sink = sink_tx.clone();
         let detect_thread = s.spawn(move || {
+            let _gone = SetOnDrop(gone);
             detect_stage(
                 detect,
                 frame_rx,
@@ -332,14 +339,31 @@ pub fn run(
         }
         drop((job_rx, sink_tx));
         let tally = sink_stage(sink_rx, sinks, &names, config, policy, stop);
-        let source_end = source_thread.join().expect("source thread");
-        (
-            source_end,
-            detect_thread.join().expect("detect thread"),
-            tally,
-        )
+        (source_thread.join(), detect_thread.join(), tally)
     });
-    let (captured, dropped, source_error) = source_end;
+    // A stage thread that died (a panic outside the per-frame and per-bud guards) ends the
+    // run with its error; the frames it held are lost and said to be.
+    let mut stage_error = None;
+    let (captured, dropped, mut source_error) = source_end.unwrap_or_else(|p| {
+        stage_error = Some(format!(
+            "the source stage died: {}",
+            panic_message(p.as_ref())
+        ));
+        (tally.processed, 0, None)
+    });
+    let hurried = detect_end.unwrap_or_else(|p| {
+        stage_error.get_or_insert(format!(
+            "the detection stage died: {}",
+            panic_message(p.as_ref())
+        ));
+        0
+    });
+    if stage_error.is_none()
+        && detector_gone.load(Ordering::Relaxed)
+        && captured > tally.processed + dropped
+    {
+        source_error = Some("the detection stage ended before the source".into());
+    }
     let wall_s = started.elapsed().as_secs_f64();
     RunSummary {
         captured,
@@ -362,6 +386,7 @@ pub fn run(
         wall_s,
         fps: tally.processed as f64 / wall_s.max(1e-9),
         source_error,
+        stage_error,
         sink_error: tally.sink_error,
         stopped: stop.load(Ordering::Relaxed),
     }
@@ -369,13 +394,15 @@ pub fn run(
 
 /// Reads frames, paces them (`--realtime`), and under the live policy makes room for a new
 /// frame by dropping the oldest one waiting. Returns (captured, dropped, error).
+#[allow(clippy::too_many_arguments)]
 fn source_stage(
     mut source: Box<dyn FrameSource>,
     tx: Sender<Captured>,
-    waiting: Receiver<Captured>,
+    waiting: Option<Receiver<Captured>>,
     policy: Policy,
     options: &RunOptions,
     stop: &AtomicBool,
+    detector_gone: &AtomicBool,
 ) -> (u64, u64, Option<String>) {
     let (mut captured, mut dropped, mut error) = (0u64, 0u64, None);
     // Pacing: the wall time and timestamp it started at, and the last frame's timestamp.
@@ -427,8 +454,11 @@ fn source_stage(
                 Err(TrySendError::Disconnected(_)) => return (captured, dropped, error),
                 Err(TrySendError::Full(back)) => match policy {
                     Policy::Live => {
+                        if detector_gone.load(Ordering::Relaxed) {
+                            return (captured, dropped, error);
+                        }
                         item = back;
-                        if let Ok(old) = waiting.try_recv() {
+                        if let Some(Ok(old)) = waiting.as_ref().map(|w| w.try_recv()) {
                             debug!(index = old.index, "dropped: the detector is busy");
                             dropped += 1;
                         }
@@ -767,6 +797,15 @@ fn worker_stage(
         if sink.send(ToSink::Bud(Box::new(result))).is_err() {
             return;
         }
+    }
+}
+
+/// Sets its flag when dropped: at a thread's end, whether it returns or panics.
+struct SetOnDrop<'a>(&'a AtomicBool);
+
+impl Drop for SetOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
     }
 }
 

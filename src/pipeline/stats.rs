@@ -167,6 +167,8 @@ pub struct RunSummary {
     pub fps: f64,
     /// The source's error, if it stopped on one (frames before it were processed).
     pub source_error: Option<String>,
+    /// A stage thread that died (the run ended there; frames it held are lost).
+    pub stage_error: Option<String>,
     /// The first sink error, if a sink failed (the run stopped there).
     pub sink_error: Option<String>,
     /// The run was stopped by a signal or a stop request.
