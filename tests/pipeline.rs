@@ -102,6 +102,30 @@ impl Sink for Collect {
     }
 }
 
+/// A lossless run of `source` through `detect` with the default config, `options` on top,
+/// into a collecting sink.
+fn lossless(
+    source: Box<dyn FrameSource>,
+    detect: Box<dyn Detect>,
+    options: RunOptions,
+) -> (teabud::pipeline::stats::RunSummary, Vec<FrameOutput>) {
+    let out = Collect::default();
+    let options = RunOptions {
+        policy: Some(Policy::Lossless),
+        ..options
+    };
+    let s = run(
+        source,
+        detect,
+        &Config::default(),
+        &options,
+        vec![Box::new(out.clone())],
+        &AtomicBool::new(false),
+    );
+    let frames = out.0.lock().unwrap().clone();
+    (s, frames)
+}
+
 fn slow(ms: u64) -> Box<dyn Detect> {
     Box::new(Slow {
         inner: TruthDetect::new(&truth(), 0.3),
@@ -492,22 +516,13 @@ fn z_leans_towards_up_only_when_up_is_measured() {
 /// discontinuity, not a wait, and the run ends with every frame.
 #[test]
 fn paced_replay_of_absurd_timestamps_ends() {
-    let out = Collect::default();
     let options = RunOptions {
         realtime: true,
-        policy: Some(Policy::Lossless),
         ..Default::default()
     };
-    let s = run(
-        Box::new(Frames::new(4, 1e300)),
-        slow(0),
-        &Config::default(),
-        &options,
-        vec![Box::new(out.clone())],
-        &AtomicBool::new(false),
-    );
+    let (s, frames) = lossless(Box::new(Frames::new(4, 1e300)), slow(0), options);
     assert_eq!((s.captured, s.processed), (4, 4));
-    assert_eq!(out.0.lock().unwrap().len(), 4);
+    assert_eq!(frames.len(), 4);
 }
 
 /// A worker that panics on one bud: that bud's record says so, the frame completes, the
@@ -515,28 +530,12 @@ fn paced_replay_of_absurd_timestamps_ends() {
 #[test]
 fn a_worker_panic_fails_one_bud_and_the_run_goes_on() {
     let run_with = |inject: Option<(u64, usize)>| {
-        let out = Collect::default();
         let options = RunOptions {
-            policy: Some(Policy::Lossless),
             inject_panic: inject,
             ..Default::default()
         };
-        let s = run(
-            Box::new(Frames::new(4, 33.0)),
-            slow(0),
-            &Config::default(),
-            &options,
-            vec![Box::new(out.clone())],
-            &AtomicBool::new(false),
-        );
-        let frames: Vec<_> = out
-            .0
-            .lock()
-            .unwrap()
-            .iter()
-            .map(|f| f.record.clone())
-            .collect();
-        (s, frames)
+        let (s, frames) = lossless(Box::new(Frames::new(4, 33.0)), slow(0), options);
+        (s, frames.into_iter().map(|f| f.record).collect::<Vec<_>>())
     };
     let (clean, base) = run_with(None);
     let (s, faulty) = run_with(Some((1, 0)));
@@ -592,24 +591,16 @@ impl Detect for PanicsOnce {
 /// goes on with the next.
 #[test]
 fn a_detector_panic_fails_one_frame_and_the_run_goes_on() {
-    let out = Collect::default();
-    let options = RunOptions {
-        policy: Some(Policy::Lossless),
-        ..Default::default()
-    };
-    let s = run(
+    let detect = Box::new(PanicsOnce {
+        inner: TruthDetect::new(&truth(), 0.3),
+        calls: 0,
+    });
+    let (s, frames) = lossless(
         Box::new(Frames::new(4, 33.0)),
-        Box::new(PanicsOnce {
-            inner: TruthDetect::new(&truth(), 0.3),
-            calls: 0,
-        }),
-        &Config::default(),
-        &options,
-        vec![Box::new(out.clone())],
-        &AtomicBool::new(false),
+        detect,
+        RunOptions::default(),
     );
     assert_eq!((s.captured, s.processed, s.frame_errors), (4, 4, 1));
-    let frames = out.0.lock().unwrap();
     let error = frames[1].record.error.as_deref().unwrap_or_default();
     assert!(error.contains("detector panicked"), "{error}");
     assert!(frames[1].record.buds.is_empty());
@@ -636,24 +627,13 @@ impl FrameSource for PanickingSource {
 /// delivered: no hang, no lost result.
 #[test]
 fn a_source_that_dies_ends_the_run_with_its_error() {
-    let out = Collect::default();
-    let options = RunOptions {
-        policy: Some(Policy::Lossless),
-        ..Default::default()
-    };
-    let s = run(
-        Box::new(PanickingSource(Frames::new(3, 33.0))),
-        slow(0),
-        &Config::default(),
-        &options,
-        vec![Box::new(out.clone())],
-        &AtomicBool::new(false),
-    );
+    let source = Box::new(PanickingSource(Frames::new(3, 33.0)));
+    let (s, frames) = lossless(source, slow(0), RunOptions::default());
     let e = s.stage_error.as_deref().unwrap_or_default();
     assert!(
         e.contains("source stage died") && e.contains("injected source fault"),
         "{e}"
     );
     assert_eq!(s.processed, 3);
-    assert_eq!(out.0.lock().unwrap().len(), 3);
+    assert_eq!(frames.len(), 3);
 }

@@ -27,7 +27,7 @@ use serde::Serialize;
 
 use super::clouds::measure;
 use super::shoot::{Part, Shoot};
-use super::style::{Style, StyleFamily};
+use super::style::{Style, StyleFamily, uniform};
 use crate::cloud::Point;
 use crate::cloud::camera::Intrinsics;
 
@@ -161,13 +161,6 @@ impl Scene {
         // classic family's recordings are the same as before styles existed.
         let mut style_rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9) ^ 0x57_11E);
         let style = Style::draw(params.style, &mut style_rng);
-        let scale = |rng: &mut ChaCha8Rng, r: (f64, f64)| {
-            if r.1 > r.0 {
-                rng.random_range(r.0..r.1)
-            } else {
-                r.0
-            }
-        };
         let canopy_phase = [0, 1, 2, 3].map(|_| rng.random_range(0.0..std::f64::consts::TAU));
         let elevation = rng
             .random_range(ELEVATION_DEG.0..ELEVATION_DEG.1)
@@ -188,8 +181,8 @@ impl Scene {
         for k in 0..n_buds + n_old {
             let bud = k < n_buds;
             let mut shoot = Shoot::random(&mut rng);
-            shoot.bud_r *= scale(&mut style_rng, style.bud_radius_scale);
-            shoot.leaf_width *= scale(&mut style_rng, style.leaf_width_scale);
+            shoot.bud_r *= uniform(&mut style_rng, style.bud_radius_scale);
+            shoot.leaf_width *= uniform(&mut style_rng, style.leaf_width_scale);
             if !bud {
                 let s = rng.random_range(style.old_leaf_scale.0..style.old_leaf_scale.1);
                 shoot.leaf_len *= s;

@@ -94,88 +94,8 @@ impl Style {
     pub fn draw(family: StyleFamily, rng: &mut impl Rng) -> Style {
         match family {
             StyleFamily::Classic => Self::CLASSIC,
-            StyleFamily::Randomized => Self::randomized(rng),
-            StyleFamily::HeldOut => Self::held_out(rng),
-        }
-    }
-
-    /// The training family: green palettes from yellowish to bluish (red / green 0.3-0.65),
-    /// blotchy textures at half to twice the classic scale, sunny to hazy light, sparse to
-    /// dense clutter.
-    fn randomized(rng: &mut impl Rng) -> Style {
-        let green = |rng: &mut dyn rand::RngCore, v: (f64, f64)| {
-            let g = rng.random_range(v.0..v.1);
-            [
-                g * rng.random_range(0.3..0.65),
-                g,
-                g * rng.random_range(0.2..0.6),
-            ]
-        };
-        let canopy = green(rng, (0.2, 0.45));
-        Style {
-            canopy,
-            canopy_texture: canopy.map(|c| c * rng.random_range(0.3..0.7)),
-            ground: [0.2, 0.15, 0.1].map(|c: f64| c * rng.random_range(1.0..2.5)),
-            bud: {
-                let l = rng.random_range(0.55..0.8);
-                [
-                    l * rng.random_range(0.75..0.95),
-                    l,
-                    l * rng.random_range(0.35..0.6),
-                ]
-            },
-            young_leaf: green(rng, (0.45, 0.7)),
-            young_stem: green(rng, (0.4, 0.6)),
-            old_leaf: green(rng, (0.15, 0.35)),
-            old_stem: green(rng, (0.2, 0.35)),
-            texture_scale: rng.random_range(0.5..2.0),
-            veined: false,
-            ambient: rng.random_range(0.2..0.45),
-            diffuse: rng.random_range(0.5..0.9),
-            old_leaves_per_m2: rng.random_range(20.0..150.0),
-            old_leaf_scale: (1.6, 2.2),
-            bud_radius_scale: (0.85, 1.15),
-            leaf_width_scale: (0.85, 1.15),
-            color_noise: rng.random_range(1.0..6.0),
-        }
-    }
-
-    /// The held-out family (see the module doc): outside every randomized range.
-    fn held_out(rng: &mut impl Rng) -> Style {
-        let olive = |rng: &mut dyn rand::RngCore, v: (f64, f64)| {
-            let g = rng.random_range(v.0..v.1);
-            [
-                g * rng.random_range(0.75..0.9),
-                g,
-                g * rng.random_range(0.1..0.18),
-            ]
-        };
-        let canopy = olive(rng, (0.25, 0.4));
-        Style {
-            canopy,
-            canopy_texture: canopy.map(|c| c * rng.random_range(0.3..0.6)),
-            ground: [0.3, 0.3, 0.32].map(|c: f64| c * rng.random_range(0.8..1.2)),
-            bud: {
-                let l = rng.random_range(0.5..0.7);
-                [
-                    l * rng.random_range(0.9..1.0),
-                    l * rng.random_range(0.55..0.7),
-                    l * rng.random_range(0.7..0.85),
-                ]
-            },
-            young_leaf: olive(rng, (0.5, 0.7)),
-            young_stem: olive(rng, (0.4, 0.55)),
-            old_leaf: olive(rng, (0.2, 0.35)),
-            old_stem: olive(rng, (0.2, 0.3)),
-            texture_scale: rng.random_range(2.5..3.5),
-            veined: true,
-            ambient: rng.random_range(0.6..0.7),
-            diffuse: rng.random_range(0.15..0.3),
-            old_leaves_per_m2: rng.random_range(300.0..400.0),
-            old_leaf_scale: (2.2, 2.8),
-            bud_radius_scale: (1.3, 1.5),
-            leaf_width_scale: (0.6, 0.75),
-            color_noise: rng.random_range(7.0..10.0),
+            StyleFamily::Randomized => RANDOMIZED.draw(rng),
+            StyleFamily::HeldOut => HELD_OUT.draw(rng),
         }
     }
 
@@ -191,6 +111,133 @@ impl Style {
             let a = (p.x * 230.0).sin() * (p.y * 190.0 + p.z * 50.0).sin();
             let b = (p.x * 61.0 + p.y * 47.0).sin() * (p.z * 83.0 + p.x * 17.0).cos();
             0.5 + 0.3 * a + 0.2 * b
+        }
+    }
+}
+
+/// What a family draws from: each quantity uniform in its range.
+struct Ranges {
+    /// Red and blue of the foliage against its green.
+    red: (f64, f64),
+    blue: (f64, f64),
+    /// Green of the canopy, the young leaf, the young stem, the older leaf and its stem.
+    canopy: (f64, f64),
+    young_leaf: (f64, f64),
+    young_stem: (f64, f64),
+    old_leaf: (f64, f64),
+    old_stem: (f64, f64),
+    /// The canopy texture's gain against its albedo.
+    canopy_texture: (f64, f64),
+    /// The ground's albedo, and a gain on it.
+    ground: [f64; 3],
+    ground_gain: (f64, f64),
+    /// The bud's lightness, and each channel against it.
+    bud: (f64, f64),
+    bud_channels: [(f64, f64); 3],
+    texture_scale: (f64, f64),
+    veined: bool,
+    ambient: (f64, f64),
+    diffuse: (f64, f64),
+    old_leaves_per_m2: (f64, f64),
+    old_leaf_scale: (f64, f64),
+    bud_radius_scale: (f64, f64),
+    leaf_width_scale: (f64, f64),
+    color_noise: (f64, f64),
+}
+
+/// The training family: green palettes from yellowish to bluish (red / green 0.3-0.65),
+/// blotchy textures at half to twice the classic scale, sunny to hazy light, sparse to dense
+/// clutter.
+const RANDOMIZED: Ranges = Ranges {
+    red: (0.3, 0.65),
+    blue: (0.2, 0.6),
+    canopy: (0.2, 0.45),
+    young_leaf: (0.45, 0.7),
+    young_stem: (0.4, 0.6),
+    old_leaf: (0.15, 0.35),
+    old_stem: (0.2, 0.35),
+    canopy_texture: (0.3, 0.7),
+    ground: [0.2, 0.15, 0.1],
+    ground_gain: (1.0, 2.5),
+    bud: (0.55, 0.8),
+    bud_channels: [(0.75, 0.95), (1.0, 1.0), (0.35, 0.6)],
+    texture_scale: (0.5, 2.0),
+    veined: false,
+    ambient: (0.2, 0.45),
+    diffuse: (0.5, 0.9),
+    old_leaves_per_m2: (20.0, 150.0),
+    old_leaf_scale: (1.6, 2.2),
+    bud_radius_scale: (0.85, 1.15),
+    leaf_width_scale: (0.85, 1.15),
+    color_noise: (1.0, 6.0),
+};
+
+/// The held-out family (see the module doc): outside every randomized range.
+const HELD_OUT: Ranges = Ranges {
+    red: (0.75, 0.9),
+    blue: (0.1, 0.18),
+    canopy: (0.25, 0.4),
+    young_leaf: (0.5, 0.7),
+    young_stem: (0.4, 0.55),
+    old_leaf: (0.2, 0.35),
+    old_stem: (0.2, 0.3),
+    canopy_texture: (0.3, 0.6),
+    ground: [0.3, 0.3, 0.32],
+    ground_gain: (0.8, 1.2),
+    bud: (0.5, 0.7),
+    bud_channels: [(0.9, 1.0), (0.55, 0.7), (0.7, 0.85)],
+    texture_scale: (2.5, 3.5),
+    veined: true,
+    ambient: (0.6, 0.7),
+    diffuse: (0.15, 0.3),
+    old_leaves_per_m2: (300.0, 400.0),
+    old_leaf_scale: (2.2, 2.8),
+    bud_radius_scale: (1.3, 1.5),
+    leaf_width_scale: (0.6, 0.75),
+    color_noise: (7.0, 10.0),
+};
+
+/// Uniform in `r` (its low end when the range is empty).
+pub(super) fn uniform(rng: &mut impl Rng, r: (f64, f64)) -> f64 {
+    if r.1 > r.0 {
+        rng.random_range(r.0..r.1)
+    } else {
+        r.0
+    }
+}
+
+impl Ranges {
+    fn draw(&self, rng: &mut impl Rng) -> Style {
+        let foliage = |rng: &mut _, g: (f64, f64)| {
+            let g = uniform(rng, g);
+            [g * uniform(rng, self.red), g, g * uniform(rng, self.blue)]
+        };
+        let canopy = foliage(rng, self.canopy);
+        let (young_leaf, young_stem) =
+            (foliage(rng, self.young_leaf), foliage(rng, self.young_stem));
+        let (old_leaf, old_stem) = (foliage(rng, self.old_leaf), foliage(rng, self.old_stem));
+        let texture = uniform(rng, self.canopy_texture);
+        let ground = uniform(rng, self.ground_gain);
+        let l = uniform(rng, self.bud);
+        let bud = self.bud_channels.map(|c| l * uniform(rng, c));
+        Style {
+            canopy,
+            canopy_texture: canopy.map(|c| c * texture),
+            ground: self.ground.map(|c| c * ground),
+            bud,
+            young_leaf,
+            young_stem,
+            old_leaf,
+            old_stem,
+            texture_scale: uniform(rng, self.texture_scale),
+            veined: self.veined,
+            ambient: uniform(rng, self.ambient),
+            diffuse: uniform(rng, self.diffuse),
+            old_leaves_per_m2: uniform(rng, self.old_leaves_per_m2),
+            old_leaf_scale: self.old_leaf_scale,
+            bud_radius_scale: self.bud_radius_scale,
+            leaf_width_scale: self.leaf_width_scale,
+            color_noise: uniform(rng, self.color_noise),
         }
     }
 }
