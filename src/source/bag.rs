@@ -735,7 +735,15 @@ impl BagSource {
                     width,
                     height,
                     data,
-                }) => self.pending_depth.push_back((ts, width, height, data)),
+                }) => {
+                    self.pending_depth.push_back((ts, width, height, data));
+                    // No colour frame for this long (a recording without colour, or its
+                    // colour stream stopped): the waiting frames go out with the colour
+                    // they have, so memory stays bounded.
+                    if self.pending_depth.len() > MAX_PENDING_DEPTH {
+                        self.pair(None);
+                    }
+                }
                 Some(Image::Color { ts, image }) => self.pair(Some((ts, Arc::new(image)))),
                 None => {
                     // End or damage: what is waiting goes out with the colour it has.
@@ -746,6 +754,11 @@ impl BagSource {
         }
     }
 }
+
+/// Depth frames kept waiting for a colour frame to pair with, at most: more than the
+/// pairing skew ([`MAX_PAIR_SKEW_MS`]) holds at 90 frames/s, so only a colour stream that
+/// is missing or stopped reaches it (about 80 MB of 640 x 480 depth).
+const MAX_PENDING_DEPTH: usize = 128;
 
 /// The largest chunk a bag may claim, decompressed (ROS writes 768 KiB, librealsense a few
 /// MiB): a header claiming more is corrupt or a decompression bomb.
