@@ -934,3 +934,71 @@ fn udp_to_a_port_nobody_listens_on_loses_nothing_else() {
         );
     }
 }
+
+/// Under systemd, `teabud run` feeds the watchdog while the process runs, also while no
+/// frame comes (a camera away while the source retries), here a recording with a 3 s gap
+/// between its two frames.
+#[test]
+fn the_watchdog_is_fed_while_no_frame_comes() {
+    use std::os::unix::net::UnixDatagram;
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    std::fs::create_dir(&rec).unwrap();
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");
+    for f in [
+        "camera.json",
+        "000000.depth.png",
+        "000000.color.png",
+        "000001.depth.png",
+        "000001.color.png",
+    ] {
+        std::fs::copy(sample.join(f), rec.join(f)).unwrap();
+    }
+    let frames = std::fs::read_to_string(sample.join("frames.jsonl")).unwrap();
+    let mut lines: Vec<serde_json::Value> = frames
+        .lines()
+        .take(2)
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    lines[1]["depth_timestamp_ms"] = 3000.0.into();
+    lines[1]["color_timestamp_ms"] = 3000.0.into();
+    let text: String = lines.iter().map(|v| format!("{v}\n")).collect();
+    std::fs::write(rec.join("frames.jsonl"), text).unwrap();
+    let config = dir.path().join("teabud.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[source]\ninput = \"recording\"\nrecording = \"{}\"\n[output]\nsinks = [\"jsonl:{}\"]\n",
+            rec.display(),
+            dir.path().join("out.jsonl").display()
+        ),
+    )
+    .unwrap();
+    let socket_path = dir.path().join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    socket
+        .set_read_timeout(Some(std::time::Duration::from_millis(200)))
+        .unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_teabud"))
+        .args(["run", "--config", config.to_str().unwrap()])
+        .env("NOTIFY_SOCKET", &socket_path)
+        .env("WATCHDOG_USEC", "200000")
+        .env_remove("WATCHDOG_PID")
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let (mut pings, mut buf) = (0, [0u8; 512]);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while std::time::Instant::now() < deadline {
+        if let Ok(Some(_)) = child.try_wait() {
+            break;
+        }
+        if let Ok(n) = socket.recv(&mut buf) {
+            pings += usize::from(String::from_utf8_lossy(&buf[..n]).contains("WATCHDOG=1"));
+        }
+    }
+    let status = child.wait().unwrap();
+    assert!(status.success());
+    // Fed every 0.1 s for about 3 s of which at most two moments carry a frame.
+    assert!(pings >= 10, "{pings} watchdog pings");
+}

@@ -250,56 +250,78 @@ impl RunCmd {
         };
         let stop = stop_on_signals()?;
         let source = super::record_cmd::run_source(&config, &stop)?;
-        // Under systemd (Type=notify): ready once the model is loaded and the source open;
-        // the watchdog is fed by frames reaching the sinks, so a stalled pipeline is restarted.
-        if let Some(period) = sd_notify::watchdog_enabled() {
-            sinks.push(Box::new(Watchdog::new(period)));
-        }
+        // Under systemd (Type=notify): ready once the model is loaded and the source open.
+        // The watchdog is fed from its own thread for as long as the process runs, so a
+        // camera that is away (the source retrying) does not get the unit killed; the
+        // status line counts the frames and poses that reached the sinks.
+        let counts = Arc::new(Counts::default());
+        sinks.push(Box::new(CountSink(Arc::clone(&counts))));
         let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
-        let summary = teabud::pipeline::run(source, detect, &config, &options, sinks, &stop);
+        let done = std::sync::atomic::AtomicBool::new(false);
+        let summary = std::thread::scope(|s| {
+            if let Some(period) = sd_notify::watchdog_enabled() {
+                let (counts, done) = (&counts, &done);
+                s.spawn(move || feed_watchdog(period / 2, counts, done));
+            }
+            let summary = teabud::pipeline::run(source, detect, &config, &options, sinks, &stop);
+            done.store(true, std::sync::atomic::Ordering::Relaxed);
+            summary
+        });
         let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
         finish(&summary, None)
     }
 }
 
-/// Feeds systemd's watchdog (`WatchdogSec=`) from the sink thread: at most twice per period,
-/// and only while frames come through, with a status line for `systemctl status`.
-struct Watchdog {
-    every: std::time::Duration,
-    last: std::time::Instant,
-    frames: u64,
-    poses: u64,
+/// Frames and poses that reached the sinks, for the systemd status line.
+#[derive(Default)]
+struct Counts {
+    frames: std::sync::atomic::AtomicU64,
+    poses: std::sync::atomic::AtomicU64,
 }
 
-impl Watchdog {
-    fn new(period: std::time::Duration) -> Self {
-        Self {
-            every: period / 2,
-            last: std::time::Instant::now(),
-            frames: 0,
-            poses: 0,
-        }
-    }
-}
+/// Counts what reaches the sinks.
+struct CountSink(Arc<Counts>);
 
-impl Sink for Watchdog {
+impl Sink for CountSink {
     fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
-        self.frames += 1;
-        self.poses += frame
+        use std::sync::atomic::Ordering::Relaxed;
+        let poses = frame
             .record
             .buds
             .iter()
             .filter(|b| b.pose.is_some())
-            .count() as u64;
-        if self.last.elapsed() >= self.every {
-            self.last = std::time::Instant::now();
-            let status = format!("{} frames, {} poses", self.frames, self.poses);
+            .count();
+        self.0.frames.fetch_add(1, Relaxed);
+        self.0.poses.fetch_add(poses as u64, Relaxed);
+        Ok(())
+    }
+}
+
+/// Feeds systemd's watchdog (`WatchdogSec=`) every `every` until `done`, with a status line:
+/// the process's liveness, not the flow of frames (a camera away while the source retries
+/// must not get the unit killed).
+fn feed_watchdog(
+    every: std::time::Duration,
+    counts: &Counts,
+    done: &std::sync::atomic::AtomicBool,
+) {
+    use std::sync::atomic::Ordering::Relaxed;
+    let tick = std::time::Duration::from_millis(100).min(every);
+    let mut last = std::time::Instant::now();
+    while !done.load(Relaxed) {
+        std::thread::sleep(tick);
+        if last.elapsed() >= every {
+            last = std::time::Instant::now();
+            let status = format!(
+                "{} frames, {} poses",
+                counts.frames.load(Relaxed),
+                counts.poses.load(Relaxed)
+            );
             let _ = sd_notify::notify(&[
                 sd_notify::NotifyState::Watchdog,
                 sd_notify::NotifyState::Status(&status),
             ]);
         }
-        Ok(())
     }
 }
 
