@@ -158,12 +158,26 @@ def randomize_synth(sim, out, seed=0):
     print(f"{n} randomized frames in {out}")
 
 
-def mix(out, real, synth):
+def mix(out, real, synth, real_repeat=1):
     """A data.yaml training on the real photos and the randomized synthetic sets together,
     picking its best epoch on the real photos' ``select`` split; ``test`` is the real ``val``
-    split the numbers are reported on."""
+    split the numbers are reported on. ``real_repeat`` lists the real photos that many times
+    (the trainer then draws each that much more often), so that the photos the detector
+    must work on are not outnumbered by rendered frames."""
     real, out = Path(real).resolve(), Path(out)
-    train = ", ".join(f"{d}/images/train" for d in [real, *(Path(s).resolve() for s in synth)])
+    # The trainer keys its images by path, so a repeat is a directory of links under other
+    # names: images/train_repeatK and labels/train_repeatK.
+    splits = [f"{real}/images/train"]
+    for k in range(2, real_repeat + 1):
+        for kind in ("images", "labels"):
+            d = real / kind / f"train_repeat{k}"
+            d.mkdir(parents=True, exist_ok=True)
+            for f in (real / kind / "train").iterdir():
+                if f.suffix != ".cache" and not (d / f.name).exists():
+                    (d / f.name).symlink_to(f)
+        splits.append(f"{real}/images/train_repeat{k}")
+    splits += [f"{Path(s).resolve()}/images/train" for s in synth]
+    train = ", ".join(splits)
     out.mkdir(parents=True, exist_ok=True)
     (out / "data.yaml").write_text(
         f"train: [{train}]\nval: {real}/images/select\n"
@@ -294,6 +308,7 @@ def main():
     m.add_argument("out")
     m.add_argument("--real", required=True)
     m.add_argument("--synth", action="append", required=True, help="a `train.py synth` directory (repeatable)")
+    m.add_argument("--real-repeat", type=int, default=1, help="list the real photos this many times")
     f = sub.add_parser("fit")
     f.add_argument("--cfg", required=True)
     f.add_argument("--data", required=True)
@@ -325,7 +340,7 @@ def main():
     elif a.cmd == "synth":
         randomize_synth(a.sim, a.out, a.seed)
     elif a.cmd == "mix":
-        mix(a.out, a.real, a.synth)
+        mix(a.out, a.real, a.synth, a.real_repeat)
     elif a.cmd == "fit":
         fit(a)
     else:
