@@ -286,7 +286,8 @@ pub fn verify(
         };
     }
     let e = evidence;
-    // A seen stem is evidence of a shoot; a hidden one is no evidence against it.
+    // A clearly seen stem is evidence of a shoot; a hidden or barely supported one leaves
+    // the geometry at 0.8 (the stem is often hidden on true buds, docs/pose.md step 8b).
     let stem = if stem_hidden {
         0.8
     } else {
@@ -296,7 +297,7 @@ pub fn verify(
         * under(e.extent_mm, p.max_extent_mm)
         * under(e.residual_mm, p.max_residual_mm)
         * stem;
-    let confidence = (score * geometry / 0.8).clamp(0.0, 1.0);
+    let confidence = (score * geometry).clamp(0.0, 1.0);
     let rejected = if e.points < p.min_points {
         Some(Rejection::TooFewPoints)
     } else if e.box_mm > p.max_box_mm {
