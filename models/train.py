@@ -7,6 +7,7 @@
     python models/train.py fit --cfg models/yolov5n-cam-bifpn-ghost.yaml --data DIR/data.yaml \
         --name NAME [--epochs 60] [--img 320] [--batch 16] [--nbs 64] [--project RUNS]
         # resumes PROJECT/NAME/weights/last.pt when it exists (stopped runs go on), --restart not to
+    python models/train.py val RUNS/NAME/weights/best.pt DATA/data.yaml [--img 640] [--task test]
     python models/train.py export RUNS/NAME/weights/best.pt models/NAME.onnx --img 288 352 --names shoot
 
 From scratch: no downloaded weights (``weights=''``), the yolov5 PyPI package's trainer on the
@@ -267,6 +268,40 @@ def trainer(nbs):
     return mod
 
 
+def validate(a):
+    """The trainer's own validation (yolov5 ``val.py``) of a checkpoint on a data.yaml split,
+    for setting beside ``teabud eval-detect`` on the same images."""
+    import os
+
+    import numpy as np
+
+    import teabud_modules
+
+    if not hasattr(np, "trapz"):
+        np.trapz = np.trapezoid
+    os.environ.setdefault("TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD", "1")
+    teabud_modules.register()
+    import tempfile
+
+    import torch
+    from yolov5 import val
+
+    torch.set_num_threads(a.threads)
+    weights = a.weights
+    ckpt = torch.load(weights, map_location="cpu", weights_only=False)
+    model = ckpt.get("ema") or ckpt["model"]
+    if not hasattr(model, "nc"):
+        # A checkpoint rebuilt by from_onnx.py lacks the attributes the loader reads.
+        model.nc, model.names = 1, {0: a.names}
+        weights = str(Path(tempfile.mkdtemp()) / "with-nc.pt")
+        torch.save(ckpt, weights)
+    (mp, mr, map50, map_, *_), *_ = val.run(
+        data=str(Path(a.data).resolve()), weights=weights, imgsz=a.img, batch_size=8, task=a.task,
+        device="cpu", workers=0, plots=False, verbose=False,
+    )
+    print(f"yolov5 val ({a.task}, {a.img}): P {mp:.3f} R {mr:.3f} mAP50 {map50:.3f} mAP50-95 {map_:.3f}")
+
+
 def export(a):
     import onnx
     import torch
@@ -328,6 +363,13 @@ def main():
     f.add_argument("--project", default=str(Path.home() / ".cache" / "teabud" / "runs"))
     f.add_argument("--restart", action="store_true",
                    help="start afresh even if PROJECT/NAME/weights/last.pt exists (default: resume it)")
+    v = sub.add_parser("val")
+    v.add_argument("weights")
+    v.add_argument("data")
+    v.add_argument("--img", type=int, default=640)
+    v.add_argument("--task", default="test", help="the data.yaml split: test (the reported one), val, train")
+    v.add_argument("--names", default="shoot", help="class name for a checkpoint without names")
+    v.add_argument("--threads", type=int, default=2)
     e = sub.add_parser("export")
     e.add_argument("weights")
     e.add_argument("out")
@@ -343,6 +385,8 @@ def main():
         mix(a.out, a.real, a.synth, a.real_repeat)
     elif a.cmd == "fit":
         fit(a)
+    elif a.cmd == "val":
+        validate(a)
     else:
         export(a)
 
