@@ -23,8 +23,21 @@ pub fn run_source(config: &Config, stop: &Arc<AtomicBool>) -> anyhow::Result<Box
         }
         #[cfg(feature = "realsense")]
         SourceInput::Camera => {
-            let mut camera = teabud::source::realsense::CameraSource::open(&config.camera)
-                .context("opening the camera ([source] input = \"camera\")")?;
+            use teabud::source::retry::{Backoff, open_with_retry};
+            // A camera that is not there yet (the robot booting, a cable out) is waited
+            // for with the reconnection back-off, not an exit.
+            let opened = open_with_retry(
+                || teabud::source::realsense::CameraSource::open(&config.camera),
+                &Backoff::of(&config.camera),
+                stop,
+                |tries, e, wait| {
+                    tracing::warn!(tries, next_try_ms = wait.as_millis() as u64, error = %e, "the camera did not open; trying again");
+                },
+            )
+            .context("opening the camera ([source] input = \"camera\")")?;
+            let Some(mut camera) = opened else {
+                anyhow::bail!("stopped while waiting for the camera");
+            };
             camera.set_stop(Arc::clone(stop));
             tracing::info!("teabud run: live service on the RealSense camera");
             Ok(Box::new(camera))

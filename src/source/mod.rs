@@ -11,6 +11,7 @@ pub mod image;
 #[cfg(feature = "realsense")]
 pub mod realsense;
 pub mod repeat;
+pub mod retry;
 pub mod synth;
 
 pub use frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo, open};
