@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """A long replay: throughput, latency percentiles and the resident memory over time.
 
-    python3 tools/soak.py target/release/teabud samples/field --loop 100 [--fps 15] [--svg docs/soak.svg] [replay args]
+    python3 tools/soak.py target/release/teabud samples/field --loop 100 [--fps 15] [--svg docs/soak.svg]
+        [--check-rss-growth MIB] [replay args]
 
 Runs `teabud replay RECORDING --loop N --output jsonl:/dev/null --summary-json ...` (with
 `--fps F` paced live at F frames/s, else lossless as fast as it goes), samples VmRSS of the
@@ -54,6 +55,8 @@ def main():
     p.add_argument("--loop", type=int, default=100)
     p.add_argument("--fps", type=float)
     p.add_argument("--svg")
+    p.add_argument("--check-rss-growth", type=float, metavar="MIB",
+                   help="fail unless captured = processed + dropped, no bud failed, and RSS grew by at most MIB from a quarter of the run to its end")
     a, extra = p.parse_known_args()  # anything else goes to teabud replay
     extra = [x for x in extra if x != "--"]
     with tempfile.TemporaryDirectory() as tmp:
@@ -87,6 +90,18 @@ def main():
     print(f"deadline misses: {s['misses']}")
     print(f"RSS MiB: at 10 % {pick(0.1):.1f}, at 50 % {pick(0.5):.1f}, at the end {pick(0.98):.1f} "
           f"(max {max(r for _, r in samples) / 1024:.1f}); {n} samples")
+    if a.check_rss_growth is not None:
+        growth = pick(0.98) - pick(0.25)
+        problems = []
+        if s["captured"] != s["processed"] + s["dropped"]:
+            problems.append(f"captured {s['captured']} != processed {s['processed']} + dropped {s['dropped']}")
+        if s.get("bud_errors", 0):
+            problems.append(f"{s['bud_errors']} buds failed")
+        if growth > a.check_rss_growth:
+            problems.append(f"RSS grew {growth:.1f} MiB (at most {a.check_rss_growth})")
+        if problems:
+            sys.exit("soak check failed: " + "; ".join(problems))
+        print(f"soak check passed: every frame accounted for, RSS grew {growth:.1f} MiB")
     if a.svg:
         svg(samples, a.svg, f"teabud replay --loop {a.loop}{' --fps %g' % a.fps if a.fps else ''}: resident memory")
         print(f"wrote {a.svg}")
