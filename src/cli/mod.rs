@@ -122,7 +122,8 @@ pub struct PoseArgs {
     /// stem wins), `geodesic`, `tips`, `axis`, `multi`, or the paper's `paper`.
     #[arg(long, value_enum, default_value_t = Init::Hypotheses)]
     init: Init,
-    /// Refinement after the search: `off` (default) is the paper's frame.
+    /// Refinement after the search: `junction` (default), `stem`, `stemaxis`, or `off`, the
+    /// paper's frame.
     #[arg(long, value_enum, default_value_t = Refine::Junction)]
     refine: Refine,
     /// Picking point distance below the origin along the stem, millimetres.
