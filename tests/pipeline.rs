@@ -637,3 +637,42 @@ fn a_source_that_dies_ends_the_run_with_its_error() {
     assert_eq!(s.processed, 3);
     assert_eq!(frames.len(), 3);
 }
+
+/// A sink that fails after two frames.
+struct Failing(usize);
+
+impl Sink for Failing {
+    fn emit(&mut self, _: &FrameOutput) -> Result<(), SinkError> {
+        self.0 += 1;
+        if self.0 > 2 {
+            return Err(SinkError::Spec("disk full".into()));
+        }
+        Ok(())
+    }
+}
+
+/// A failing sink is dropped and reported; the other sinks get every frame.
+#[test]
+fn a_failing_sink_is_dropped_and_the_others_go_on() {
+    let out = Collect::default();
+    let options = RunOptions {
+        policy: Some(Policy::Lossless),
+        ..Default::default()
+    };
+    let s = run(
+        Box::new(Frames::new(6, 33.0)),
+        slow(0),
+        &Config::default(),
+        &options,
+        vec![Box::new(Failing(0)), Box::new(out.clone())],
+        &AtomicBool::new(false),
+    );
+    assert_eq!((s.captured, s.processed), (6, 6));
+    assert_eq!(out.0.lock().unwrap().len(), 6);
+    assert!(
+        s.sink_error
+            .as_deref()
+            .unwrap_or_default()
+            .contains("disk full")
+    );
+}

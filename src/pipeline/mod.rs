@@ -854,12 +854,14 @@ struct Pending {
 /// sinks (in input order under the lossless policy, as they complete under live).
 fn sink_stage(
     results: Receiver<ToSink>,
-    mut sinks: Vec<Box<dyn Sink>>,
+    sinks: Vec<Box<dyn Sink>>,
     names: &[String],
     config: &Config,
     policy: Policy,
     stop: &AtomicBool,
 ) -> Tally {
+    // A sink that fails is dropped (its first error reported); the others go on.
+    let mut sinks: Vec<Option<Box<dyn Sink>>> = sinks.into_iter().map(Some).collect();
     let mut t = Tally::default();
     let mut pending: HashMap<u64, Pending> = HashMap::new();
     let mut ready: BTreeMap<u64, FrameOutput> = BTreeMap::new();
@@ -921,7 +923,7 @@ fn sink_stage(
     for out in std::mem::take(&mut ready).into_values() {
         emit(&mut sinks, &out, &mut t, stop);
     }
-    for s in &mut sinks {
+    for s in sinks.iter_mut().flatten() {
         if let Err(e) = s.flush() {
             t.sink_error.get_or_insert(e.to_string());
         }
@@ -980,14 +982,20 @@ fn assemble(p: Pending, names: &[String], config: &Config, t: &mut Tally) -> Fra
     }
 }
 
-/// Hands a frame to every sink; a failing sink stops the run (the source stops; frames in
-/// flight still reach the other sinks).
-fn emit(sinks: &mut [Box<dyn Sink>], out: &FrameOutput, t: &mut Tally, stop: &AtomicBool) {
-    for s in sinks.iter_mut() {
-        if let Err(e) = s.emit(out) {
-            warn!(error = %e, "sink failed; stopping");
+/// Hands a frame to every sink still working. A sink that fails is dropped from the run and
+/// its error kept (the first one is reported); the others go on, so that a full disk under a
+/// file sink does not take the arm's UDP feed with it. When no sink is left the run stops.
+fn emit(sinks: &mut [Option<Box<dyn Sink>>], out: &FrameOutput, t: &mut Tally, stop: &AtomicBool) {
+    for slot in sinks.iter_mut() {
+        if let Some(s) = slot
+            && let Err(e) = s.emit(out)
+        {
+            warn!(error = %e, "a sink failed; the others go on");
             t.sink_error.get_or_insert(e.to_string());
-            stop.store(true, Ordering::Relaxed);
+            *slot = None;
         }
+    }
+    if sinks.iter().all(Option::is_none) {
+        stop.store(true, Ordering::Relaxed);
     }
 }

@@ -169,7 +169,8 @@ pub struct RunSummary {
     pub source_error: Option<String>,
     /// A stage thread that died (the run ended there; frames it held are lost).
     pub stage_error: Option<String>,
-    /// The first sink error, if a sink failed (the run stopped there).
+    /// The first sink error, if a sink failed (that sink was dropped from the run, the others
+    /// went on; the run stopped when none was left).
     pub sink_error: Option<String>,
     /// The run was stopped by a signal or a stop request.
     pub stopped: bool,
