@@ -297,7 +297,7 @@ def validate(a):
         torch.save(ckpt, weights)
     (mp, mr, map50, map_, *_), *_ = val.run(
         data=str(Path(a.data).resolve()), weights=weights, imgsz=a.img, batch_size=8, task=a.task,
-        device="cpu", workers=0, plots=False, verbose=False,
+        device="cpu", workers=0, plots=False, verbose=False, project=tempfile.mkdtemp(), name="val",
     )
     print(f"yolov5 val ({a.task}, {a.img}): P {mp:.3f} R {mr:.3f} mAP50 {map50:.3f} mAP50-95 {map_:.3f}")
 
