@@ -264,7 +264,9 @@ fn decode_image(data: &[u8], depth: bool, compressed: bool) -> Result<Pixels, St
         "rgba8" | "bgra8" if !depth => 4,
         e => return Err(format!("image encoding `{e}` is not supported")),
     };
-    if step < w * bpp || px.len() < step * h {
+    let fits = w.checked_mul(bpp).is_some_and(|row| step >= row)
+        && step.checked_mul(h).is_some_and(|n| px.len() >= n);
+    if !fits {
         return Err(format!(
             "{encoding} image {width}x{height} with step {step} has only {} bytes",
             px.len()
