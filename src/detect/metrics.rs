@@ -245,7 +245,8 @@ impl Accumulator {
             let mut ap = [0.0; N_IOU];
             let (mut p_curve, mut r_curve) = (vec![0.0; PX], vec![0.0; PX]);
             if !dets.is_empty() {
-                let conf: Vec<f64> = dets.iter().map(|s| s.score as f64).collect();
+                // Scores fall down the list; numpy reads the curves at -confidence.
+                let neg_conf: Vec<f64> = dets.iter().map(|s| -(s.score as f64)).collect();
                 for (t, ap_t) in ap.iter_mut().enumerate() {
                     let (mut tpc, mut fpc) = (0.0, 0.0);
                     let mut recall = Vec::with_capacity(dets.len());
@@ -262,8 +263,8 @@ impl Accumulator {
                     *ap_t = average_precision(&recall, &precision);
                     if t == 0 {
                         for k in 0..PX {
-                            r_curve[k] = interp_by_confidence(px(k), &conf, &recall, 0.0);
-                            p_curve[k] = interp_by_confidence(px(k), &conf, &precision, 1.0);
+                            r_curve[k] = interp(-px(k), &neg_conf, &recall, 0.0);
+                            p_curve[k] = interp(-px(k), &neg_conf, &precision, 1.0);
                         }
                     }
                 }
@@ -323,27 +324,20 @@ impl Accumulator {
     }
 }
 
-/// `numpy.interp(-x, -conf, values, left=left)`: `values` read at confidence `x`, with `conf`
-/// falling; above the highest confidence `left`, below the lowest the last value.
-fn interp_by_confidence(x: f64, conf: &[f64], values: &[f64], left: f64) -> f64 {
-    let q = -x;
-    let first = -conf[0];
-    if q < first {
+/// `numpy.interp(x, xp, fp, left=left)` for increasing `xp`: `left` before its first point,
+/// its last value from the last point on, linear between.
+fn interp(x: f64, xp: &[f64], fp: &[f64], left: f64) -> f64 {
+    let last = xp.len() - 1;
+    if x < xp[0] {
         return left;
     }
-    let last = conf.len() - 1;
-    if q >= -conf[last] {
-        return values[last];
+    if x >= xp[last] {
+        return fp[last];
     }
-    // The first index whose -conf exceeds q: -conf[i - 1] <= q < -conf[i].
-    let i = conf.partition_point(|&c| -c <= q);
-    let (x0, x1) = (-conf[i - 1], -conf[i]);
-    let (y0, y1) = (values[i - 1], values[i]);
-    if x1 == x0 {
-        y1
-    } else {
-        y0 + (y1 - y0) * (q - x0) / (x1 - x0)
-    }
+    // xp[i - 1] <= x < xp[i].
+    let i = xp.partition_point(|&v| v <= x);
+    let (x0, x1) = (xp[i - 1], xp[i]);
+    fp[i - 1] + (fp[i] - fp[i - 1]) * (x - x0) / (x1 - x0)
 }
 
 /// COCO's 101-point interpolated AP of a ranked list's recall and precision.
@@ -361,22 +355,9 @@ fn average_precision(recall: &[f64], precision: &[f64]) -> f64 {
         mpre[i] = mpre[i].max(mpre[i + 1]);
     }
     // numpy.interp(x, mrec, mpre) at 101 points, then the trapezoid rule.
-    let at = |x: f64| {
-        let i = mrec.partition_point(|&r| r <= x);
-        if i == 0 {
-            return mpre[0];
-        }
-        if i >= n {
-            return mpre[n - 1];
-        }
-        let (x0, x1) = (mrec[i - 1], mrec[i]);
-        if x1 == x0 {
-            mpre[i]
-        } else {
-            mpre[i - 1] + (mpre[i] - mpre[i - 1]) * (x - x0) / (x1 - x0)
-        }
-    };
-    let ys: Vec<f64> = (0..101).map(|k| at(k as f64 / 100.0)).collect();
+    let ys: Vec<f64> = (0..101)
+        .map(|k| interp(k as f64 / 100.0, &mrec, &mpre, mpre[0]))
+        .collect();
     ys.windows(2).map(|w| (w[0] + w[1]) / 2.0 * 0.01).sum()
 }
 
