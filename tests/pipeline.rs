@@ -109,17 +109,28 @@ fn lossless(
     detect: Box<dyn Detect>,
     options: RunOptions,
 ) -> (teabud::pipeline::stats::RunSummary, Vec<FrameOutput>) {
+    lossless_with(source, detect, options, Vec::new())
+}
+
+/// [`lossless`] with `sinks` ahead of the collecting one.
+fn lossless_with(
+    source: Box<dyn FrameSource>,
+    detect: Box<dyn Detect>,
+    options: RunOptions,
+    mut sinks: Vec<Box<dyn Sink>>,
+) -> (teabud::pipeline::stats::RunSummary, Vec<FrameOutput>) {
     let out = Collect::default();
     let options = RunOptions {
         policy: Some(Policy::Lossless),
         ..options
     };
+    sinks.push(Box::new(out.clone()));
     let s = run(
         source,
         detect,
         &Config::default(),
         &options,
-        vec![Box::new(out.clone())],
+        sinks,
         &AtomicBool::new(false),
     );
     let frames = out.0.lock().unwrap().clone();
@@ -654,21 +665,14 @@ impl Sink for Failing {
 /// A failing sink is dropped and reported; the other sinks get every frame.
 #[test]
 fn a_failing_sink_is_dropped_and_the_others_go_on() {
-    let out = Collect::default();
-    let options = RunOptions {
-        policy: Some(Policy::Lossless),
-        ..Default::default()
-    };
-    let s = run(
+    let (s, frames) = lossless_with(
         Box::new(Frames::new(6, 33.0)),
         slow(0),
-        &Config::default(),
-        &options,
-        vec![Box::new(Failing(0)), Box::new(out.clone())],
-        &AtomicBool::new(false),
+        RunOptions::default(),
+        vec![Box::new(Failing(0))],
     );
     assert_eq!((s.captured, s.processed), (6, 6));
-    assert_eq!(out.0.lock().unwrap().len(), 6);
+    assert_eq!(frames.len(), 6);
     assert!(
         s.sink_error
             .as_deref()
