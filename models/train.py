@@ -26,6 +26,7 @@ knob). Workarounds the packages need today (December 2026):
 """
 
 import argparse
+import os
 import random
 import shutil
 import sys
@@ -35,7 +36,12 @@ from pathlib import Path
 warnings.filterwarnings("ignore")
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-TEA_SHOOT = HERE.parent.parent / "shared" / "datasets" / "tea-shoot" / "train"
+# The tea-shoot dataset's train split (images/, labels/): not in the repository. Set
+# TEABUD_TEA_SHOOT to it, as .ci/run does; without it, a checkout beside the dataset is tried.
+TEA_SHOOT = Path(
+    os.environ.get("TEABUD_TEA_SHOOT")
+    or HERE.parent.parent / "shared" / "datasets" / "tea-shoot" / "train"
+)
 
 
 def prepare_real(out, val_share=0.2, select_share=0.0, polygons=False, seed=0):

@@ -1,5 +1,5 @@
 # The improved design at YOLOv5s size (edge model)
-# Chen et al. 2024 (shared/paper), section 2.1 and Table 3; layer by layer it is YOLOv5 v6.x
+# Chen et al. 2024 (cited in full in models/README.md), section 2.1 and Table 3; layer by layer it is YOLOv5 v6.x
 # YOLOv5s with the changes listed below. Modules CoordAtt and BiFPNConcat: models/teabud_modules.py
 # (call teabud_modules.register() before building). python models/table3.py checks the numbers.
 # - CAM: coordinate attention at the start of the neck, on the 1x1 Conv after SPPF (layer 11)

@@ -5,7 +5,7 @@ Writes into tests/fixtures/realsense/:
   projection.json  pixel -> point (rs2_deproject_pixel_to_point) and point -> pixel
                    (rs2_project_point_to_pixel) for each distortion model, with the intrinsics
   d435_camera.json intrinsics of both streams, depth scale and depth->colour extrinsics of the
-                   real D435 recording in ../shared/fixtures/realsense/
+                   real D435 recording tests/fixtures/realsense/single_depth_color_640x480.bag
   d435_depth.png   its raw (unaligned) depth frame, 16-bit PNG, depth units
   d435_aligned.png the same frame aligned to colour by librealsense's rs.align block
 
@@ -20,7 +20,7 @@ from PIL import Image
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "tests" / "fixtures" / "realsense"
-BAG = ROOT.parent / "shared" / "fixtures" / "realsense" / "single_depth_color_640x480.bag"
+BAG = OUT / "single_depth_color_640x480.bag"
 
 MODELS = {
     # name: (distortion, coeffs) with magnitudes like real D4xx / T265 / fisheye calibrations

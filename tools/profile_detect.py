@@ -8,7 +8,7 @@ Needs `perf` (linux-perf). For each model: the share of samples in tract's matri
 kernels, in building their inputs (im2col patches and panel packing), in activations and
 other element-wise kernels, in memory traffic (memcpy/memset, and the kernel's page faults and
 unmapping of tensors allocated afresh each run), in teabud's letterbox, and the rest; with the inference median it gives milliseconds per group.
-This is the evidence behind the README's account of the tract / onnxruntime gap.
+This is the evidence behind docs/measurements.md's account of the tract / onnxruntime gap.
 """
 import argparse
 import collections

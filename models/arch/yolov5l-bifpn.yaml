@@ -1,5 +1,5 @@
 # YOLOv5l + BiFPN (Table 3, row 3)
-# Chen et al. 2024 (shared/paper), section 2.1 and Table 3; layer by layer it is YOLOv5 v6.x
+# Chen et al. 2024 (cited in full in models/README.md), section 2.1 and Table 3; layer by layer it is YOLOv5 v6.x
 # YOLOv5l with the changes listed below. Modules CoordAtt and BiFPNConcat: models/teabud_modules.py
 # (call teabud_modules.register() before building). python models/table3.py checks the numbers.
 # - BiFPN: the bottom-up P4 node also takes backbone P4 (layer 6), weighted fusion (red dotted arrow of Fig. 4)
