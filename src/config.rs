@@ -375,11 +375,9 @@ pub struct PipelineConfig {
     /// Extraction + pose worker threads.
     pub workers: usize,
     /// Frames that may wait for the detector. Live, the detector takes the oldest of them,
-    /// so 1 (the default since stop 31) lets the freshest frame win: on a loaded 2-core
-    /// host (the detector at 63-85 ms a view) 1 against 2 gave frame latency p50 168-202
-    /// against 221-237 ms and p99 225-279 against 269-352, at 6 % fewer frames processed;
-    /// on a quiet one both held 15 frames/s with p99 79-98 ms. Lossless, the replay took
-    /// as long with 1 as with 2.
+    /// so 1 lets the freshest frame win: on a loaded 2-core host it gave a lower frame
+    /// latency than 2 (p99 225-279 against 269-352 ms) at 6 % fewer frames processed.
+    /// Lossless, the replay takes as long with 1 as with 2.
     pub queue: usize,
 }
 

@@ -201,13 +201,15 @@ fn a_missing_file_is_a_clear_error() {
 
 #[test]
 fn opening_the_camera_without_one_is_a_clear_error() {
-    // CI has no camera: opening it must fail with an error saying so (no panic). With a
-    // camera plugged in it opens and delivers a frame.
-    match teabud::source::realsense::CameraSource::open(&Default::default()) {
+    // CI has no camera: one try to open it must fail with an error saying so (no panic).
+    // With a camera plugged in it opens and delivers a frame.
+    use teabud::source::live::Device;
+    let mut camera = teabud::source::realsense::RealsenseCamera::new(&Default::default()).unwrap();
+    match camera.open() {
         Err(e) => {
             let e = e.to_string();
             assert!(e.contains("no RealSense camera connected"), "{e}");
         }
-        Ok(mut cam) => assert!(cam.next_frame().unwrap().is_ok()),
+        Ok(()) => assert!(camera.read().unwrap().is_some()),
     }
 }

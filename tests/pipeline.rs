@@ -680,3 +680,178 @@ fn a_failing_sink_is_dropped_and_the_others_go_on() {
             .contains("disk full")
     );
 }
+
+/// The sample's frames as a camera that delivers `frames` of them, drops out and stays away;
+/// `away` counts its failed opens since.
+struct GoneCamera {
+    frames: Frames,
+    left: usize,
+    away: Arc<std::sync::atomic::AtomicU32>,
+}
+
+impl teabud::source::live::Device for GoneCamera {
+    fn open(&mut self) -> Result<(), SourceError> {
+        if self.left > 0 {
+            return Ok(());
+        }
+        self.away.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        Err(SourceError::Device {
+            device: "gone camera".into(),
+            message: "unplugged".into(),
+        })
+    }
+
+    fn close(&mut self) {}
+
+    fn read(&mut self) -> Result<Option<RgbdFrame>, teabud::source::live::Fault> {
+        if self.left == 0 {
+            return Err(teabud::source::live::Fault::Dropped("unplugged".into()));
+        }
+        self.left -= 1;
+        Ok(self.frames.next_frame().and_then(Result::ok))
+    }
+
+    fn info(&self) -> &StreamInfo {
+        self.frames.info()
+    }
+}
+
+/// Sets `stop` (what SIGTERM sets) once it has seen `after` frames.
+struct StopAfter {
+    after: usize,
+    seen: usize,
+    stop: Arc<AtomicBool>,
+}
+
+impl Sink for StopAfter {
+    fn emit(&mut self, _: &FrameOutput) -> Result<(), SinkError> {
+        self.seen += 1;
+        if self.seen >= self.after {
+            self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+        Ok(())
+    }
+}
+
+/// A detector that panics on every second frame.
+struct PanicsEveryOther(TruthDetect, usize);
+
+impl Detect for PanicsEveryOther {
+    fn names(&self) -> &[String] {
+        self.0.names()
+    }
+
+    fn detect(
+        &mut self,
+        frame: &RgbdFrame,
+        hurry: bool,
+        out: &mut Detections,
+    ) -> Result<bool, String> {
+        self.1 += 1;
+        if self.1.is_multiple_of(2) {
+            panic!("injected detector fault");
+        }
+        self.0.detect(frame, hurry, out)
+    }
+}
+
+/// SIGTERM (the stop flag its handler sets) while the service is in each fault — a worker
+/// that panicked, a detector that keeps panicking, a sink that failed, a camera that is away
+/// with the source waiting to reconnect — ends the run in bounded time under both policies,
+/// with every frame read either delivered or counted as dropped. (The run is in a thread:
+/// a hang fails the test after a minute instead of hanging CI.)
+#[test]
+fn sigterm_during_each_fault_ends_the_run_and_accounts_for_every_frame() {
+    use teabud::source::live::LiveSource;
+    use teabud::source::retry::Backoff;
+    let faults = [
+        "worker panic",
+        "detector panic",
+        "failing sink",
+        "camera away",
+    ];
+    for policy in [Policy::Lossless, Policy::Live] {
+        for fault in faults {
+            let stop = Arc::new(AtomicBool::new(false));
+            let away = Arc::new(std::sync::atomic::AtomicU32::new(0));
+            let out = Collect::default();
+            let mut sinks: Vec<Box<dyn Sink>> = vec![Box::new(out.clone())];
+            let mut detect = slow(0);
+            let mut options = RunOptions {
+                policy: Some(policy),
+                realtime: policy == Policy::Live,
+                ..Default::default()
+            };
+            let endless = || Box::new(Frames::new(usize::MAX, 20.0));
+            let mut source: Box<dyn FrameSource> = endless();
+            let stop_after = |n| {
+                Box::new(StopAfter {
+                    after: n,
+                    seen: 0,
+                    stop: Arc::clone(&stop),
+                })
+            };
+            match fault {
+                "worker panic" => {
+                    options.inject_panic = Some((1, 0));
+                    sinks.push(stop_after(3));
+                }
+                "detector panic" => {
+                    detect = Box::new(PanicsEveryOther(TruthDetect::new(&truth(), 0.3), 0));
+                    sinks.push(stop_after(4));
+                }
+                "failing sink" => {
+                    sinks.insert(0, Box::new(Failing(0)));
+                    sinks.push(stop_after(4));
+                }
+                _ => {
+                    let camera = GoneCamera {
+                        frames: Frames::new(usize::MAX, 20.0),
+                        left: 3,
+                        away: Arc::clone(&away),
+                    };
+                    let backoff = Backoff {
+                        initial: Duration::from_millis(5),
+                        max: Duration::from_millis(50),
+                        attempts: 0,
+                    };
+                    source = Box::new(
+                        LiveSource::start(camera, backoff, Arc::clone(&stop))
+                            .unwrap()
+                            .unwrap(),
+                    );
+                    options.live = true;
+                }
+            }
+            let (done_tx, done_rx) = std::sync::mpsc::channel();
+            let flag = Arc::clone(&stop);
+            std::thread::spawn(move || {
+                let s = run(source, detect, &Config::default(), &options, sinks, &flag);
+                let _ = done_tx.send(s);
+            });
+            if fault == "camera away" {
+                // SIGTERM once the source has been waiting through a few failed reopens.
+                while away.load(std::sync::atomic::Ordering::Relaxed) < 3 {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+            let s = done_rx
+                .recv_timeout(Duration::from_secs(60))
+                .unwrap_or_else(|_| panic!("{policy:?}, {fault}: the run did not end"));
+            let what = format!("{policy:?}, {fault}: {s:?}");
+            assert!(s.stopped || fault == "camera away", "{what}");
+            assert_eq!(s.captured, s.processed + s.dropped, "{what}");
+            assert_eq!(out.0.lock().unwrap().len() as u64, s.processed, "{what}");
+            match fault {
+                "worker panic" if policy == Policy::Lossless => {
+                    assert_eq!(s.bud_errors, 1, "{what}")
+                }
+                "detector panic" => assert!(s.frame_errors >= 1, "{what}"),
+                "failing sink" => assert!(s.sink_error.is_some(), "{what}"),
+                "camera away" => assert_eq!(s.captured, 3, "{what}"),
+                _ => {}
+            }
+        }
+    }
+}

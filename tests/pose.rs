@@ -260,7 +260,7 @@ fn bl2_graph_size_runs() {
     }
 }
 
-/// Guards the accuracy measured for the closing note (see README): the shipped OPVSM must
+/// Guards the accuracy in `docs/measurements.md`: the shipped OPVSM must
 /// stay clearly ahead of the paper's start and the PCA baseline on 1 mm clouds.
 #[test]
 fn accuracy_on_synthetic_clouds_beats_baselines() {
@@ -419,10 +419,9 @@ fn a_second_trim_round_cuts_what_the_first_left() {
     let mut kept = Vec::new();
     teabud::pose::trim_far(&f.points, &first.vertices, params.trim, &mut kept);
     let once = e.estimate(&kept, &untrimmed).unwrap();
-    // Before the reported bifurcation left out the points far beside the stem (stop 28,
-    // refine::reported_junction), the first fit and one round were wrong on this cut (the
-    // piece beside the stem set the bifurcation); now all three are right, and the second
-    // round still runs and keeps the pose right.
+    // The reported bifurcation leaves out the points far beside the stem
+    // (refine::reported_junction), so a piece beside the stem does not set it: the first
+    // fit and one round are right on this cut, and the second round keeps the pose right.
     for (what, e) in [("no trim", &first), ("one round", &once)] {
         assert!(
             right(e),

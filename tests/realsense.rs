@@ -1,6 +1,6 @@
 //! The camera model and the software alignment against librealsense's own answers
 //! (`tests/fixtures/realsense/`, written by `tools/make_realsense_fixtures.py` with
-//! pyrealsense2), on the real D435 recording of `../shared/fixtures/realsense/`.
+//! pyrealsense2), on the real D435 recording in `tests/fixtures/realsense/`.
 
 use std::path::Path;
 

@@ -21,6 +21,7 @@ mod eval_verify;
 mod frames_cmd;
 mod loss_cmd;
 mod pose_cmd;
+#[cfg(feature = "realsense")]
 mod record_cmd;
 mod replay;
 mod svg;

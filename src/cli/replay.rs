@@ -249,11 +249,11 @@ impl RunCmd {
             ..Default::default()
         };
         let stop = stop_on_signals()?;
-        let source = super::record_cmd::run_source(&config, &stop)?;
-        // Under systemd (Type=notify): ready once the model is loaded and the source open.
-        // The watchdog is fed from its own thread for as long as the process runs, so a
-        // camera that is away (the source retrying) does not get the unit killed; the
-        // status line counts the frames and poses that reached the sinks.
+        // Under systemd (Type=notify): ready once the model is loaded, before the source
+        // opens. The watchdog is fed from its own thread for as long as the process runs, so
+        // a camera that is away (the source waiting for it, at start or after a drop-out)
+        // neither fails the start nor gets the unit killed; the status line counts the
+        // frames and poses that reached the sinks.
         let counts = Arc::new(Counts::default());
         sinks.push(Box::new(CountSink(Arc::clone(&counts))));
         let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
@@ -263,10 +263,23 @@ impl RunCmd {
                 let (counts, done) = (&counts, &done);
                 s.spawn(move || feed_watchdog(period / 2, counts, done));
             }
-            let summary = teabud::pipeline::run(source, detect, &config, &options, sinks, &stop);
+            let summary = match teabud::source::live::open_input(&config, &stop) {
+                Ok(Some(source)) => Ok(Some(teabud::pipeline::run(
+                    source, detect, &config, &options, sinks, &stop,
+                ))),
+                Ok(None) => Ok(None),
+                Err(e) => Err(e),
+            };
             done.store(true, std::sync::atomic::Ordering::Relaxed);
             summary
         });
+        let summary = match summary.context("opening the source ([source] in the config)")? {
+            Some(summary) => summary,
+            None => {
+                eprintln!("stopped while waiting for the camera");
+                return Ok(std::process::ExitCode::SUCCESS);
+            }
+        };
         let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
         finish(&summary, None)
     }

@@ -74,7 +74,7 @@ impl Pose {
     }
 }
 
-/// Errors of an estimated pose against the true vertices (`shared/specs/opvsm.md`).
+/// Errors of an estimated pose against the true vertices (`docs/pose.md`).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Deviation {
     /// Angle between estimated and true Z, degrees.

@@ -1,4 +1,4 @@
-//! The OPVSM loss (paper eqs. 3-7, read as `shared/specs/opvsm.md` settles it).
+//! The OPVSM loss (paper eqs. 3-7, read as `docs/pose.md` explains).
 //!
 //! Every cloud point belongs to exactly one element of the graph, the nearest: a vertex, or an
 //! edge (the segment v0 -> v_{j+1}). Nearest is decided on squared distances, lowest index

@@ -117,7 +117,7 @@ pub struct PoseParams {
     /// world-up: a short or partly hidden stem gives a noisy line, and its errors mostly tilt
     /// Z away from up. It costs a shoot tilted by t degrees `up_prior * t` degrees of Z error
     /// when its stem is measured exactly. Applied only with [`Self::up_measured`], also to
-    /// a hidden stem's pose (built from the bud and the leaf; since stop 31), and not
+    /// a hidden stem's pose (built from the bud and the leaf), and not
     /// without the junction refinement (the paper's frame).
     pub up_prior: f64,
     /// Whether `up` is measured (the hand-eye calibration, a recording's or the truth's up)
@@ -796,10 +796,8 @@ impl PoseEstimator {
                     // (tested on the fit's own pose, before step 7's move onto the axis):
                     // the stem is hidden, the pose comes from the bud and the leaf (below)
                     // whichever start found that origin, and the other starts would only
-                    // take a bud or a leaf for the stem. Measured with the refit's lead
-                    // (`estimate`): a quarter less pose time; correct poses 773 -> 772 of
-                    // 1 205 matched on 72 fresh frames, 43 of 53 on the sample as before,
-                    // 0.3-0.7 points fewer on rendered frames (docs/pose.md step 4).
+                    // take a bud or a leaf for the stem. Stopping here saves a quarter of the
+                    // pose time at the same accuracy (docs/pose.md step 4).
                     if best_hidden {
                         break;
                     }

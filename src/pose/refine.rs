@@ -1,4 +1,4 @@
-//! Refinement of the searched pose (beyond the paper; `shared/specs/opvsm.md`).
+//! Refinement of the searched pose (beyond the paper; `docs/pose.md`).
 //!
 //! The paper's Z = unit(v0 - v1) rests on two surface points a short stem apart, so a
 //! millimetre of noise tilts it by degrees, and its v0 drifts along the flat loss. The
@@ -228,10 +228,8 @@ const JUNCTION_NEIGHBOURS: usize = 5;
 /// along the stem of more than [`JUNCTION_GAP_M`], walked down from this share of them (the
 /// lower quartile): a piece of another shoot or a leaf beside the stem, below the junction
 /// and apart from it along the stem, otherwise sets the low quantile and puts the
-/// bifurcation too low. Measured (correct poses, detector, 72 fresh frames): 772 -> 792 of
-/// 1 205; eval-scene, 20 recordings: 83.9 -> 84.1 % at 1 mm, 70.1 -> 71.3 % at 2 mm; the
-/// sample 43 -> 42 of 53 (one pose at 5.4 mm). Gaps of 1.5-3 mm gave 785-792 on those
-/// frames, a walk from the median 793.
+/// bifurcation too low. Gaps of 1.5-3 mm score alike on fresh rendered frames; the walk
+/// from the lower quartile lets a piece beside the stem not set the bifurcation.
 const JUNCTION_GAP_M: f64 = 0.002;
 const JUNCTION_RUN_FROM: f64 = 0.25;
 

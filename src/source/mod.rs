@@ -8,6 +8,7 @@ pub mod db3;
 pub mod dir;
 pub mod frame;
 pub mod image;
+pub mod live;
 #[cfg(feature = "realsense")]
 pub mod realsense;
 pub mod repeat;

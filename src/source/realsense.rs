@@ -7,14 +7,14 @@
 //! optionally with the depth aligned to colour by librealsense's align block; the
 //! intrinsics, the depth-to-colour extrinsics and the depth unit are read from the device
 //! (or the recording's device description). Timestamps are librealsense's frame timestamps
-//! (ms). The camera source reconnects with back-off when the camera stops delivering
-//! frames; every drop and reconnection is counted and logged (`tracing`).
+//! (ms). The camera is a [`Device`] of [`crate::source::live`], which waits for it, reconnects
+//! it with back-off when it stops delivering and counts every drop and reconnection.
 
 use std::ffi::{CStr, CString};
 use std::path::{Path, PathBuf};
 use std::ptr::NonNull;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use realsense_rust::base::{Rs2Extrinsics, Rs2Intrinsics};
@@ -27,6 +27,8 @@ use realsense_rust::processing_blocks::align::Align;
 use realsense_sys as sys;
 
 use super::frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo};
+use super::live::{Device, Fault, LiveSource};
+use super::retry::Backoff;
 use crate::cloud::camera::{Distortion, Extrinsics, Intrinsics};
 use crate::config::CameraConfig;
 
@@ -291,70 +293,65 @@ fn color_image(frame: &ColorFrame) -> Result<ColorImage, String> {
     })
 }
 
-/// The live RealSense camera: colour and depth at the configured resolution and rate, the
-/// configured exposure, depth aligned to colour by librealsense when `align` is set. A camera
-/// that stops delivering frames (unplugged, USB reset) is closed and reopened with
-/// exponential back-off; [`CameraSource::reconnects`] counts the reconnections.
-pub struct CameraSource {
+/// The live RealSense camera as a [`Device`]: colour and depth at the configured resolution
+/// and rate, the configured exposure, depth aligned to colour by librealsense when `align` is
+/// set. [`CameraSource`] adds the waits, reconnections and skipped frames.
+pub struct RealsenseCamera {
     settings: CameraConfig,
     context: Context,
     pipeline: Option<ActivePipeline>,
     asm: Assembler,
     /// The serial number of the camera opened (kept across reconnections).
     serial: String,
-    reconnects: u64,
-    drops: u64,
-    /// Frames delivered (for the log).
-    delivered: u64,
     /// The frame read while connecting (it described the streams).
     pending: Option<RgbdFrame>,
-    /// Set by the caller to abandon a reconnection (SIGINT).
-    stop: Option<Arc<AtomicBool>>,
 }
 
 // SAFETY: librealsense's context, pipeline and processing blocks may be used from any thread
-// (the library synchronises internally); the source is used by one thread at a time.
-unsafe impl Send for CameraSource {}
+// (the library synchronises internally); the camera is used by one thread at a time.
+unsafe impl Send for RealsenseCamera {}
 
-impl CameraSource {
-    /// Opens the camera (`settings.serial`, or the first one connected) and starts both
-    /// streams; fails with a clear error when no camera is connected or the streams cannot
-    /// be configured. Waits for the first frameset to learn the streams.
-    pub fn open(settings: &CameraConfig) -> Result<Self, SourceError> {
+/// The live camera, waited for, reconnected and its bad frames skipped.
+pub type CameraSource = LiveSource<RealsenseCamera>;
+
+impl RealsenseCamera {
+    /// The camera of `settings` (`serial`, or the first one connected), not opened yet:
+    /// checks the settings and creates librealsense's context.
+    pub fn new(settings: &CameraConfig) -> Result<Self, SourceError> {
         settings
             .validate()
             .map_err(|m| device_error(CAMERA, format!("settings: {m}")))?;
         let context = Context::new()
             .map_err(|e| device_error(CAMERA, format!("creating a librealsense context: {e}")))?;
         let timeout = Duration::from_millis(settings.frame_timeout_ms);
-        let mut src = Self {
+        Ok(Self {
             settings: settings.clone(),
             context,
             pipeline: None,
             asm: Assembler::new(CAMERA.into(), settings.align, timeout)?,
             serial: settings.serial.clone(),
-            reconnects: 0,
-            drops: 0,
-            delivered: 0,
             pending: None,
-            stop: None,
-        };
-        src.connect()?;
-        Ok(src)
+        })
     }
 
-    /// Reconnections after the camera dropped out.
-    pub fn reconnects(&self) -> u64 {
-        self.reconnects
+    /// The serial number of the camera (once opened).
+    pub fn serial(&self) -> &str {
+        &self.serial
     }
+}
 
-    /// Times the camera dropped out (no frame within `frame_timeout_ms`, or an error).
-    pub fn drops(&self) -> u64 {
-        self.drops
-    }
+/// Opens the camera of `settings` and keeps it delivering, waiting with `[camera]
+/// reconnect_*`'s back-off while it is not there; `Ok(None)` when `stop` was set first.
+pub fn open_camera(
+    settings: &CameraConfig,
+    stop: Arc<AtomicBool>,
+) -> Result<Option<CameraSource>, SourceError> {
+    LiveSource::start(RealsenseCamera::new(settings)?, Backoff::of(settings), stop)
+}
 
+impl Device for RealsenseCamera {
     /// Finds the camera, starts the pipeline, sets the exposure and reads the streams.
-    fn connect(&mut self) -> Result<(), SourceError> {
+    fn open(&mut self) -> Result<(), SourceError> {
         let devices = self.context.query_devices(Default::default());
         if devices.is_empty() {
             return Err(device_error(
@@ -461,109 +458,36 @@ impl CameraSource {
         self.pipeline = Some(pipeline);
         Ok(())
     }
-}
 
-impl CameraSource {
-    /// Lets `stop` (set on SIGINT / SIGTERM) end the source while it waits to reconnect.
-    pub fn set_stop(&mut self, stop: Arc<AtomicBool>) {
-        self.stop = Some(stop);
-    }
-
-    fn stopped(&self) -> bool {
-        self.stop
-            .as_ref()
-            .is_some_and(|s| s.load(Ordering::Relaxed))
-    }
-
-    /// Closes the dropped camera and opens it again, waiting `reconnect_initial_ms` before
-    /// the first try and twice as long after each failure, up to `reconnect_max_ms`;
-    /// `Ok(false)` when stopped meanwhile.
-    fn reconnect(&mut self) -> Result<bool, SourceError> {
+    fn close(&mut self) {
+        self.pending = None;
         if let Some(p) = self.pipeline.take() {
             drop(p.stop());
         }
-        let s = &self.settings;
-        let mut wait = Duration::from_millis(s.reconnect_initial_ms);
-        let max = Duration::from_millis(s.reconnect_max_ms);
-        let attempts = s.reconnect_attempts;
-        let mut failures = 0u32;
-        loop {
-            let until = Instant::now() + wait;
-            while Instant::now() < until {
-                if self.stopped() {
-                    return Ok(false);
-                }
-                std::thread::sleep(Duration::from_millis(20).min(wait));
-            }
-            match self.connect() {
-                Ok(()) => {
-                    self.reconnects += 1;
-                    tracing::warn!(reconnects = self.reconnects, drops = self.drops, tries = failures + 1, serial = %self.serial, "realsense camera reconnected");
-                    return Ok(true);
-                }
-                Err(e) => {
-                    failures += 1;
-                    if attempts > 0 && failures >= attempts {
-                        return Err(device_error(
-                            CAMERA,
-                            format!("gave up reconnecting after {failures} tries: {e}"),
-                        ));
-                    }
-                    wait = (wait * 2).min(max);
-                    tracing::warn!(tries = failures, next_try_ms = wait.as_millis() as u64, error = %e, "realsense camera: reconnection failed");
-                }
-            }
+    }
+
+    fn read(&mut self) -> Result<Option<RgbdFrame>, Fault> {
+        if let Some(f) = self.pending.take() {
+            return Ok(Some(f));
+        }
+        let Some(pipeline) = self.pipeline.as_mut() else {
+            return Err(Fault::Dropped("not open".into()));
+        };
+        match pipeline.wait(Some(self.asm.timeout)) {
+            Ok(frames) => self
+                .asm
+                .frame(frames)
+                .map_err(|e| Fault::Frame(e.to_string())),
+            Err(FrameWaitError::DidTimeoutBeforeFrameArrival) => Err(Fault::Dropped(format!(
+                "{}: no frame for {} ms",
+                self.serial, self.settings.frame_timeout_ms
+            ))),
+            Err(e) => Err(Fault::Dropped(format!("{}: {e}", self.serial))),
         }
     }
-}
 
-impl FrameSource for CameraSource {
     fn info(&self) -> &StreamInfo {
         &self.asm.info
-    }
-
-    fn next_frame(&mut self) -> Option<Result<RgbdFrame, SourceError>> {
-        loop {
-            if let Some(f) = self.pending.take() {
-                self.delivered += 1;
-                return Some(Ok(f));
-            }
-            if self.stopped() {
-                return None;
-            }
-            let Some(pipeline) = self.pipeline.as_mut() else {
-                match self.reconnect() {
-                    Ok(true) => continue,
-                    Ok(false) => return None,
-                    Err(e) => return Some(Err(e)),
-                }
-            };
-            match pipeline.wait(Some(self.asm.timeout)) {
-                Ok(frames) => match self.asm.frame(frames) {
-                    Ok(Some(f)) => {
-                        self.delivered += 1;
-                        return Some(Ok(f));
-                    }
-                    Ok(None) => {}
-                    Err(e) => return Some(Err(e)),
-                },
-                Err(e) => {
-                    self.drops += 1;
-                    let why = match e {
-                        FrameWaitError::DidTimeoutBeforeFrameArrival => {
-                            format!("no frame for {} ms", self.settings.frame_timeout_ms)
-                        }
-                        other => other.to_string(),
-                    };
-                    tracing::warn!(drops = self.drops, delivered = self.delivered, serial = %self.serial, "realsense camera dropped out ({why}); reconnecting");
-                    match self.reconnect() {
-                        Ok(true) => {}
-                        Ok(false) => return None,
-                        Err(e) => return Some(Err(e)),
-                    }
-                }
-            }
-        }
     }
 }
 

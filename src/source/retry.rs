@@ -33,12 +33,39 @@ impl Backoff {
 /// (`Ok(None)`), or `backoff.attempts` tries failed (the last error). `failed` hears of each
 /// failure with its count and the wait before the next try.
 pub fn open_with_retry<T, E>(
+    open: impl FnMut() -> Result<T, E>,
+    backoff: &Backoff,
+    stop: &AtomicBool,
+    failed: impl FnMut(u32, &E, Duration),
+) -> Result<Option<T>, E> {
+    retry(open, backoff, stop, false, failed)
+}
+
+/// [`open_with_retry`] for a device that just dropped out: waits `backoff.initial` before
+/// the first try too (a device that was just lost is rarely back at once).
+pub fn reopen_with_retry<T, E>(
+    open: impl FnMut() -> Result<T, E>,
+    backoff: &Backoff,
+    stop: &AtomicBool,
+    failed: impl FnMut(u32, &E, Duration),
+) -> Result<Option<T>, E> {
+    retry(open, backoff, stop, true, failed)
+}
+
+fn retry<T, E>(
     mut open: impl FnMut() -> Result<T, E>,
     backoff: &Backoff,
     stop: &AtomicBool,
+    wait_first: bool,
     mut failed: impl FnMut(u32, &E, Duration),
 ) -> Result<Option<T>, E> {
     let mut wait = backoff.initial;
+    if wait_first {
+        if !sleep_unless_stopped(wait, stop) {
+            return Ok(None);
+        }
+        wait = (wait * 2).min(backoff.max);
+    }
     let mut failures = 0u32;
     loop {
         match open() {
@@ -49,17 +76,28 @@ pub fn open_with_retry<T, E>(
                     return Err(e);
                 }
                 failed(failures, &e, wait);
-                // Sleep in short slices, so that a stop request is served within 20 ms.
-                let until = Instant::now() + wait;
-                while Instant::now() < until {
-                    if stop.load(Ordering::Relaxed) {
-                        return Ok(None);
-                    }
-                    std::thread::sleep(Duration::from_millis(20).min(wait));
+                if !sleep_unless_stopped(wait, stop) {
+                    return Ok(None);
                 }
                 wait = (wait * 2).min(backoff.max);
             }
         }
+    }
+}
+
+/// Sleeps `wait` in short slices, so that a stop request is served within 20 ms; `false`
+/// when stopped.
+fn sleep_unless_stopped(wait: Duration, stop: &AtomicBool) -> bool {
+    let until = Instant::now() + wait;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return false;
+        }
+        let now = Instant::now();
+        if now >= until {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20).min(until - now));
     }
 }
 
@@ -94,6 +132,19 @@ mod tests {
         });
         assert_eq!(got, Ok(Some("camera")));
         assert_eq!(waits, [(1, 1), (2, 2), (3, 4), (4, 4)]);
+    }
+
+    #[test]
+    fn a_reopen_waits_before_its_first_try() {
+        let mut waits = Vec::new();
+        let got = reopen_with_retry(device(2), &FAST, &AtomicBool::new(false), |n, _, w| {
+            waits.push((n, w.as_millis()))
+        });
+        assert_eq!(got, Ok(Some("camera")));
+        // 1 ms before the first try, then 2 and 4.
+        assert_eq!(waits, [(1, 2), (2, 4)]);
+        let stopped = reopen_with_retry(device(0), &FAST, &AtomicBool::new(true), |_, _, _| {});
+        assert_eq!(stopped, Ok(None));
     }
 
     #[test]
