@@ -22,7 +22,9 @@ knob). Workarounds the packages need today (December 2026):
   * the custom modules must be registered before the trainer builds the model (teabud_modules);
   * numpy >= 2.4 has no ``np.trapz`` (the trainer's mAP uses it): aliased to ``np.trapezoid``;
   * the trainer downloads Arial.ttf for its plots (no internet here): matplotlib's DejaVuSans is
-    put in its place first (``offline_font``).
+    put in its place first (``offline_font``);
+  * Pillow >= 10 has no ``FreeTypeFont.getsize`` (the trainer's box labels use it): given back
+    from ``getbbox`` (``pillow_getsize``).
 """
 
 import argparse
@@ -204,6 +206,19 @@ def offline_font():
         shutil.copyfile(Path(matplotlib.__file__).parent / "mpl-data" / "fonts" / "ttf" / "DejaVuSans.ttf", target)
 
 
+def pillow_getsize():
+    """yolov5 7.0.14 labels its plotted boxes with FreeTypeFont.getsize, which Pillow 10
+    removed: the same width and height from getbbox."""
+    from PIL import ImageFont
+
+    if not hasattr(ImageFont.FreeTypeFont, "getsize"):
+        def getsize(self, text):
+            left, top, right, bottom = self.getbbox(text)
+            return right - left, bottom - top
+
+        ImageFont.FreeTypeFont.getsize = getsize
+
+
 def fit(a):
     import numpy as np
 
@@ -215,6 +230,7 @@ def fit(a):
 
     os.environ.setdefault("TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD", "1")
     offline_font()
+    pillow_getsize()
 
     teabud_modules.register()
     import torch
