@@ -118,6 +118,11 @@ fn fuzz(name: &str, seeds: &[PathBuf], mut parse: impl FnMut(&[u8])) {
         n * seeds.len(),
         failures.join("\n")
     );
+    eprintln!(
+        "fuzz {name}: {} inputs from {} seed(s), none panicked",
+        n * seeds.len(),
+        seeds.len()
+    );
 }
 
 /// Reads up to a few frames of a recording opened from `path`.
