@@ -549,9 +549,11 @@ impl Config {
             ));
         }
         if let Err(e) = self.pose.params(std::time::Duration::ZERO).validate() {
-            bad.push(format!("pose: {e}"));
+            bad.push(e.to_string());
         }
-        bad.extend(self.verify.validate().iter().map(|e| e.to_string()));
+        if let Err(e) = self.verify.validate() {
+            bad.push(e.to_string());
+        }
         let b = &self.budget;
         for (name, v) in [
             ("detect_ms", b.detect_ms),
@@ -637,6 +639,30 @@ mod tests {
         }
     }
 
+    /// Every validator reports every bad field of its section, not the first only.
+    #[test]
+    fn every_bad_field_of_a_section_is_reported() {
+        let e = Config::parse(
+            "[extract]\nradius_m = -1\nfront_m = -1\nmax_points = 1\n\
+             [pose]\nk = 0\nup_prior = 2\ntrim_mm = -1\n\
+             [verify]\nmax_box_mm = 0\nmin_confidence = 3\n",
+        )
+        .unwrap_err()
+        .to_string();
+        for field in [
+            "extract.radius_m",
+            "extract.front_m",
+            "extract.max_points",
+            "pose.k",
+            "pose.up_prior",
+            "pose.trim_mm",
+            "verify.max_box_mm",
+            "verify.min_confidence",
+        ] {
+            assert!(e.contains(field), "{field}: {e}");
+        }
+    }
+
     #[test]
     fn bad_values_are_named() {
         let e = Config::parse(
@@ -659,18 +685,18 @@ mod tests {
         .to_string();
         assert!(e.contains("output.camera_to_base.rotation"), "{e}");
         let e = Config::parse("[pose]\nk = 0\n").unwrap_err().to_string();
-        assert!(e.contains("pose") && e.contains("k = 0"), "{e}");
+        assert!(e.contains("pose.k: 0"), "{e}");
         for tilt in ["0.0", "181.0", "nan"] {
             let e = Config::parse(&format!("[pose]\nmax_stem_tilt_deg = {tilt}\n"))
                 .unwrap_err()
                 .to_string();
-            assert!(e.contains("pose: max_stem_tilt_deg"), "{e}");
+            assert!(e.contains("pose.max_stem_tilt_deg"), "{e}");
         }
         for prior in ["-1.0", "91.0", "nan"] {
             let e = Config::parse(&format!("[pose]\nview_prior_deg = {prior}\n"))
                 .unwrap_err()
                 .to_string();
-            assert!(e.contains("pose: view_prior_deg"), "{e}");
+            assert!(e.contains("pose.view_prior_deg"), "{e}");
         }
         let e = Config::parse("[camera]\nfps = 0\nreconnect_max_ms = 1\n")
             .unwrap_err()

@@ -226,7 +226,7 @@ fn errors_name_the_file_and_exit_nonzero() {
         "{err}"
     );
     let o = teabud(&["pose", &sample(), "--n", "12"]);
-    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("n = 12"));
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("pose.n: 12"));
     let o = teabud(&["loss", &sample(), "--vertices", "0,0,0;1,1"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("v1"));
     let o = teabud(&["pose", d.path().join("missing.ply").to_str().unwrap()]);

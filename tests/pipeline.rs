@@ -10,7 +10,7 @@ use std::time::Duration;
 use teabud::config::{Config, Policy};
 use teabud::detect::Detections;
 use teabud::eval::{SceneTruth, TruthDetect};
-use teabud::pipeline::{Detect, RunOptions, run};
+use teabud::pipeline::{Detect, DetectError, RunOptions, run};
 use teabud::sink::{FrameOutput, Sink, SinkError};
 use teabud::source::{FrameSource, RgbdFrame, SourceError, StreamInfo};
 
@@ -80,7 +80,7 @@ impl Detect for Slow {
         frame: &RgbdFrame,
         hurry: bool,
         out: &mut Detections,
-    ) -> Result<bool, String> {
+    ) -> Result<bool, DetectError> {
         self.hurries.lock().unwrap().push(hurry);
         std::thread::sleep(self.delay);
         self.inner.detect(frame, hurry, out)?;
@@ -589,7 +589,7 @@ impl Detect for PanicsOnce {
         frame: &RgbdFrame,
         hurry: bool,
         out: &mut Detections,
-    ) -> Result<bool, String> {
+    ) -> Result<bool, DetectError> {
         self.calls += 1;
         if self.calls == 2 {
             panic!("injected detector fault");
@@ -746,7 +746,7 @@ impl Detect for PanicsEveryOther {
         frame: &RgbdFrame,
         hurry: bool,
         out: &mut Detections,
-    ) -> Result<bool, String> {
+    ) -> Result<bool, DetectError> {
         self.1 += 1;
         if self.1.is_multiple_of(2) {
             panic!("injected detector fault");

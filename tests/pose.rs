@@ -231,12 +231,12 @@ fn bad_clouds_give_clear_errors_or_answers() {
         n: 9,
         ..PoseParams::default()
     };
-    assert!(
-        e.estimate(&cloud(0).points, &bad)
-            .unwrap_err()
-            .to_string()
-            .contains("n = 9")
-    );
+    match e.estimate(&cloud(0).points, &bad) {
+        Err(teabud::pose::EstimateError::Params(p)) => {
+            assert_eq!(p.fields(), ["n", "spare_arms"], "{p}")
+        }
+        other => panic!("{other:?}"),
+    }
 }
 
 #[test]

@@ -56,6 +56,7 @@ use super::dbscan::{Dbscan, NOISE};
 use super::radius::RadiusFilter;
 use super::voxel::{PAPER_CAP, PAPER_CELL, VoxelFilter, VoxelOutcome};
 use super::{Point, dist2};
+use crate::params::ParamErrors;
 
 /// Distance at which the radius filter's and DBSCAN's radii are given, metres.
 pub const REFERENCE_DEPTH_M: f32 = 0.35;
@@ -141,20 +142,11 @@ impl Default for ExtractParams {
     }
 }
 
-/// A bad parameter, named as in the config file.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("extract.{field}: {problem}")]
-pub struct ParamError {
-    /// The field.
-    pub field: &'static str,
-    /// What is wrong.
-    pub problem: String,
-}
-
 impl ExtractParams {
-    /// Checks every value.
-    pub fn validate(&self) -> Result<(), ParamError> {
-        let err = |field, problem: String| Err(ParamError { field, problem });
+    /// Checks every value; the error names each bad one.
+    pub fn validate(&self) -> Result<(), ParamErrors> {
+        let mut bad = ParamErrors::default();
+        let mut err = |field, problem: String| bad.push("extract", field, problem);
         let positive = [
             ("min_depth_m", self.min_depth_m),
             ("max_depth_m", self.max_depth_m),
@@ -167,7 +159,7 @@ impl ExtractParams {
         ];
         for (field, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return err(field, format!("must be a positive number, got {v}"));
+                err(field, format!("must be a positive number, got {v}"));
             }
         }
         for (field, v) in [
@@ -177,11 +169,11 @@ impl ExtractParams {
             ("occluder_gap_m", self.occluder_gap_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return err(field, format!("must be zero or positive, got {v}"));
+                err(field, format!("must be zero or positive, got {v}"));
             }
         }
         if self.max_depth_m <= self.min_depth_m {
-            return err(
+            err(
                 "max_depth_m",
                 format!(
                     "{} must exceed min_depth_m {}",
@@ -190,27 +182,27 @@ impl ExtractParams {
             );
         }
         if !(self.box_margin.is_finite() && self.box_margin > -0.5) {
-            return err(
+            err(
                 "box_margin",
                 format!("must be a number above -0.5, got {}", self.box_margin),
             );
         }
         if !(self.dense_fraction.is_finite() && (0.0..=1.0).contains(&self.dense_fraction)) {
-            return err(
+            err(
                 "dense_fraction",
                 format!("must be in 0..1, got {}", self.dense_fraction),
             );
         }
         if self.max_points < 4 {
-            return err(
+            err(
                 "max_points",
                 format!("must be at least 4, got {}", self.max_points),
             );
         }
         if self.dbscan_min_points == 0 {
-            return err("dbscan_min_points", "must be at least 1".into());
+            err("dbscan_min_points", "must be at least 1".into());
         }
-        Ok(())
+        bad.into_result()
     }
 }
 

@@ -923,7 +923,7 @@ impl crate::pipeline::Detect for TruthDetect {
         frame: &crate::source::RgbdFrame,
         _hurry: bool,
         out: &mut crate::detect::Detections,
-    ) -> Result<bool, String> {
+    ) -> Result<bool, crate::pipeline::DetectError> {
         out.clear();
         for &(class_id, bbox) in self.boxes.get(&frame.seq).into_iter().flatten() {
             let d = crate::detect::Detection {

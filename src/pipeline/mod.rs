@@ -45,6 +45,21 @@ use stats::{Histogram, Misses, RunSummary, Stages};
 /// discontinuity, not a wait.
 const MAX_PACING_GAP_MS: f64 = 10_000.0;
 
+/// Why the detection stage failed a frame (recorded in its output; the run goes on).
+#[derive(Debug, thiserror::Error)]
+pub enum DetectError {
+    /// The detector sees colour, and the frame has none.
+    #[error("the frame has no colour image")]
+    NoColour,
+    /// The model failed on the frame.
+    #[error(transparent)]
+    Model(#[from] crate::detect::ModelError),
+    /// The mirrored view's thread is gone (it panicked); later frames run both views on the
+    /// detection thread.
+    #[error("the mirrored view's thread stopped")]
+    MirrorStopped,
+}
+
 /// The detection stage: a frame in, its detections (colour pixels) out.
 pub trait Detect: Send {
     /// Class names, by class id.
@@ -59,7 +74,7 @@ pub trait Detect: Send {
         frame: &RgbdFrame,
         hurry: bool,
         out: &mut Detections,
-    ) -> Result<bool, String>;
+    ) -> Result<bool, DetectError>;
 }
 
 /// The detector of a YOLO ONNX model. With `mirror` on, the mirrored view runs on a thread
@@ -99,27 +114,22 @@ impl Detect for ModelDetect {
         frame: &RgbdFrame,
         hurry: bool,
         out: &mut Detections,
-    ) -> Result<bool, String> {
+    ) -> Result<bool, DetectError> {
         let Some(c) = &frame.color else {
             out.clear();
-            return Err("the frame has no colour image".into());
+            return Err(DetectError::NoColour);
         };
         let size = [c.width, c.height];
-        let err = |e: crate::detect::ModelError| e.to_string();
         if !self.params.mirror || hurry {
             let single = DecodeParams {
                 mirror: false,
                 ..self.params
             };
-            self.detector
-                .detect(&c.rgb, size, &single, out)
-                .map_err(err)?;
+            self.detector.detect(&c.rgb, size, &single, out)?;
             return Ok(self.params.mirror);
         }
         let Some(mirror) = &mut self.mirror else {
-            self.detector
-                .detect(&c.rgb, size, &self.params, out)
-                .map_err(err)?;
+            self.detector.detect(&c.rgb, size, &self.params, out)?;
             return Ok(false);
         };
         self.detector.prepare(&c.rgb, size);
@@ -136,9 +146,9 @@ impl Detect for ModelDetect {
             // on this thread.
             out.clear();
             self.mirror = None;
-            return Err("the mirrored view's thread stopped".into());
+            return Err(DetectError::MirrorStopped);
         };
-        let result = own.and(run).map_err(err);
+        let result = own.and(run).map_err(DetectError::from);
         if result.is_ok() {
             self.detector.finish(Some(&mut output), &self.params, out);
         } else {
@@ -265,8 +275,19 @@ struct BudResult {
     record: BudRecord,
     cloud: Option<BudCloud>,
     pose: Option<Pose>,
-    /// The worker panicked on this bud (its record says so).
-    panicked: bool,
+    /// How far the bud got.
+    reached: Reached,
+}
+
+/// How far a bud got through the worker.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Reached {
+    /// Its box gave no cloud: the pose stage did not run.
+    NoCloud,
+    /// The pose stage ran (a pose, a rejection, or no pose).
+    Pose,
+    /// The worker panicked on it (its record says so).
+    Panicked,
 }
 
 enum ToSink {
@@ -511,7 +532,7 @@ fn detect_stage(
                 hurried_frames += u64::from(hurried);
                 None
             }
-            Ok(Err(e)) => Some(e),
+            Ok(Err(e)) => Some(e.to_string()),
             Err(payload) => {
                 let why = panic_message(payload.as_ref());
                 warn!(index, %why, "frame failed: the detector panicked");
@@ -656,7 +677,7 @@ impl<'a> Worker<'a> {
 
     /// Extraction, pose and verification of one bud: its record, its cloud when kept, its
     /// camera-frame pose when it is a target.
-    fn bud(&mut self, job: &BudJob) -> (BudRecord, Option<BudCloud>, Option<Pose>) {
+    fn bud(&mut self, job: &BudJob) -> (BudRecord, Option<BudCloud>, Option<Pose>, Reached) {
         let (config, policy, keep_clouds, pose_budget) =
             (self.config, self.policy, self.keep_clouds, self.pose_budget);
         let t0 = Instant::now();
@@ -678,10 +699,11 @@ impl<'a> Worker<'a> {
         let t1 = Instant::now();
         let mut record = bud_record(id, &det);
         record.times_ms.extract = (t1 - t0).as_secs_f64() * 1e3;
-        let (mut kept, mut pose) = (None, None);
+        let (mut kept, mut pose, mut reached) = (None, None, Reached::NoCloud);
         match extracted {
             Err(e) => record.no_pose = Some(format!("no cloud: {e}")),
             Ok(_) => {
+                reached = Reached::Pose;
                 record.cloud_points = self.cloud.len();
                 // Live: the bud's budget, or what is left of the frame's, with 1 ms at least
                 // so a late frame still gets the best of a short search. Lossless: the
@@ -750,7 +772,7 @@ impl<'a> Worker<'a> {
                 record.times_ms.pose = t1.elapsed().as_secs_f64() * 1e3;
             }
         }
-        (record, kept, pose)
+        (record, kept, pose, reached)
     }
 }
 
@@ -774,8 +796,8 @@ fn worker_stage(
             }
             worker.bud(&job)
         }));
-        let (record, kept, pose, panicked) = match done {
-            Ok((record, kept, pose)) => (record, kept, pose, false),
+        let (record, kept, pose, reached) = match done {
+            Ok(done) => done,
             Err(payload) => {
                 let why = panic_message(payload.as_ref());
                 warn!(index = job.ctx.index, id = job.id, %why, "bud failed: worker panicked");
@@ -783,7 +805,7 @@ fn worker_stage(
                 worker = Worker::new(config, policy, options.keep_clouds);
                 let mut record = bud_record(job.id, &job.det);
                 record.no_pose = Some(format!("error: the worker panicked: {why}"));
-                (record, None, None, true)
+                (record, None, None, Reached::Panicked)
             }
         };
         let result = BudResult {
@@ -792,7 +814,7 @@ fn worker_stage(
             record,
             cloud: kept,
             pose,
-            panicked,
+            reached,
         };
         if sink.send(ToSink::Bud(Box::new(result))).is_err() {
             return;
@@ -943,11 +965,7 @@ fn assemble(p: Pending, names: &[String], config: &Config, t: &mut Tally) -> Fra
             .cloned()
             .unwrap_or_else(|| format!("class{}", rec.class_id));
         t.extract.record(rec.times_ms.extract);
-        if rec
-            .no_pose
-            .as_deref()
-            .is_none_or(|w| !w.starts_with("no cloud"))
-        {
+        if r.reached == Reached::Pose {
             t.pose.record(rec.times_ms.pose);
         }
         if rec.times_ms.extract > config.budget.extract_ms {
@@ -960,7 +978,7 @@ fn assemble(p: Pending, names: &[String], config: &Config, t: &mut Tally) -> Fra
             rec.pose = Some(to_base(pose, tf));
         }
         t.buds += 1;
-        t.bud_errors += u64::from(r.panicked);
+        t.bud_errors += u64::from(r.reached == Reached::Panicked);
         t.poses += u64::from(rec.pose.is_some());
         t.truncated += u64::from(rec.truncated);
         record.buds.push(rec);

@@ -23,6 +23,7 @@ pub use loss::{LossParts, MAX_VERTICES, loss};
 pub use search::{SearchLimits, Searcher, Stop};
 
 use crate::cloud::{Point, VoxelFilter, VoxelOutcome, first_non_finite, voxel};
+use crate::params::ParamErrors;
 
 /// Which estimator to run.
 #[derive(
@@ -216,7 +217,7 @@ pub enum EstimateError {
     },
     /// Bad parameters.
     #[error("bad pose parameters: {0}")]
-    Params(String),
+    Params(ParamErrors),
 }
 
 /// With the geodesic start rooted at the lowest point, the search's v1 began at the stem's
@@ -305,91 +306,100 @@ pub struct PoseEstimator {
 }
 
 impl PoseParams {
-    /// Checks every field; the error names each bad one.
-    pub fn validate(&self) -> Result<(), String> {
-        let mut bad = Vec::new();
+    /// Checks every field; the error names each bad one, as in `[pose]` where it is there.
+    pub fn validate(&self) -> Result<(), ParamErrors> {
+        let mut bad = ParamErrors::default();
+        let mut err = |field, problem: String| bad.push("pose", field, problem);
         if !(loss::MIN_VERTICES..=MAX_VERTICES).contains(&(self.n + 1)) {
-            bad.push(format!("n = {} (must be 2..={})", self.n, MAX_VERTICES - 1));
+            err(
+                "n",
+                format!("{} (must be 2..={})", self.n, MAX_VERTICES - 1),
+            );
         }
         if self.n + self.spare_arms + 1 > MAX_VERTICES {
-            bad.push(format!(
-                "n + spare_arms = {} (must be <= {})",
-                self.n + self.spare_arms,
-                MAX_VERTICES - 1
-            ));
+            err(
+                "spare_arms",
+                format!(
+                    "n + spare_arms = {} (must be <= {})",
+                    self.n + self.spare_arms,
+                    MAX_VERTICES - 1
+                ),
+            );
         }
         if self.k == 0 {
-            bad.push("k = 0 (must be >= 1)".into());
+            err("k", "0 (must be >= 1)".into());
         }
         if self.max_iterations == 0 {
-            bad.push("max_iterations = 0 (must be >= 1)".into());
+            err("max_iterations", "0 (must be >= 1)".into());
         }
         if !self.voxel_cell.iter().all(|c| c.is_finite() && *c > 0.0) {
-            bad.push(format!(
-                "voxel_cell = {:?} (each must be > 0)",
-                self.voxel_cell
-            ));
+            err(
+                "voxel_cell",
+                format!("{:?} (each must be > 0)", self.voxel_cell),
+            );
         }
         if self.max_points < self.n + 1 {
-            bad.push(format!(
-                "max_points = {} (must be >= n + 1)",
-                self.max_points
-            ));
+            err(
+                "max_points",
+                format!("{} (must be >= n + 1)", self.max_points),
+            );
         }
         if let Some(d) = self.denoise {
             if !(d.radius > 0.0 && d.radius.is_finite() && d.gate > 0.0 && d.gate.is_finite()) {
-                bad.push(format!(
-                    "denoise radius {} and gate {} (must be > 0)",
-                    d.radius, d.gate
-                ));
+                err(
+                    "denoise_mm",
+                    format!("radius {} m and gate {} m (must be > 0)", d.radius, d.gate),
+                );
             }
             if !(d.threshold >= 0.0 && d.threshold.is_finite()) {
-                bad.push(format!("denoise threshold {} (must be >= 0)", d.threshold));
+                err(
+                    "denoise_threshold_mm",
+                    format!("{} m (must be >= 0)", d.threshold),
+                );
             }
         }
         if !(self.stem_axis_depth.is_finite() && self.stem_axis_depth >= 0.0) {
-            bad.push(format!(
-                "stem_axis_depth = {} (must be >= 0)",
-                self.stem_axis_depth
-            ));
+            err(
+                "stem_axis_depth_mm",
+                format!("{} m (must be >= 0)", self.stem_axis_depth),
+            );
         }
         if !(self.up_prior.is_finite() && (0.0..=1.0).contains(&self.up_prior)) {
-            bad.push(format!("up_prior = {} (must be in 0..=1)", self.up_prior));
+            err("up_prior", format!("{} (must be in 0..=1)", self.up_prior));
         }
         if !(self.max_stem_tilt > 0.0 && self.max_stem_tilt <= std::f64::consts::PI) {
-            bad.push(format!(
-                "max_stem_tilt_deg = {} (must be in (0, 180])",
-                self.max_stem_tilt.to_degrees()
-            ));
+            err(
+                "max_stem_tilt_deg",
+                format!("{} (must be in (0, 180])", self.max_stem_tilt.to_degrees()),
+            );
         }
         if !(self.view_prior.is_finite()
             && (0.0..=std::f64::consts::FRAC_PI_2).contains(&self.view_prior))
         {
-            bad.push(format!(
-                "view_prior_deg = {} (must be in 0..=90)",
-                self.view_prior.to_degrees()
-            ));
+            err(
+                "view_prior_deg",
+                format!("{} (must be in 0..=90)", self.view_prior.to_degrees()),
+            );
         }
         if !(self.trim.is_finite() && self.trim >= 0.0) {
-            bad.push(format!("trim = {} m (must be >= 0)", self.trim));
+            err("trim_mm", format!("{} m (must be >= 0)", self.trim));
         }
         if !self.viewpoint.iter().all(|c| c.is_finite()) {
-            bad.push(format!("viewpoint = {:?} (must be finite)", self.viewpoint));
+            err(
+                "viewpoint",
+                format!("{:?} (must be finite)", self.viewpoint),
+            );
         }
         if !self.up.iter().all(|c| c.is_finite()) {
-            bad.push(format!("up = {:?} (must be finite)", self.up));
+            err("up", format!("{:?} (must be finite)", self.up));
         }
         if !(self.picking_distance.is_finite() && self.picking_distance >= 0.0) {
-            bad.push(format!(
-                "picking_distance = {} (must be >= 0)",
-                self.picking_distance
-            ));
+            err(
+                "picking_mm",
+                format!("{} m (must be >= 0)", self.picking_distance),
+            );
         }
-        if bad.is_empty() {
-            Ok(())
-        } else {
-            Err(bad.join("; "))
-        }
+        bad.into_result()
     }
 }
 

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::loss::Edge;
 use crate::cloud::Point;
+use crate::params::ParamErrors;
 
 /// Thresholds of [`verify`]: a pose whose evidence falls outside any is rejected, with the
 /// reason; `[verify]` in the config.
@@ -56,22 +57,13 @@ impl Default for VerifyParams {
     }
 }
 
-/// A threshold of [`VerifyParams`] that is not a usable number.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("verify.{field} = {value} (must be {must})")]
-pub struct VerifyParamError {
-    /// The field.
-    pub field: &'static str,
-    /// Its value.
-    pub value: f64,
-    /// What it must be.
-    pub must: &'static str,
-}
-
 impl VerifyParams {
-    /// Every bad field, in declaration order.
-    pub fn validate(&self) -> Vec<VerifyParamError> {
-        let mut bad = Vec::new();
+    /// Checks every threshold; the error names each bad one, in declaration order.
+    pub fn validate(&self) -> Result<(), ParamErrors> {
+        let mut bad = ParamErrors::default();
+        let mut err = |field, value: f64, must: &str| {
+            bad.push("verify", field, format!("{value} (must be {must})"))
+        };
         for (field, value) in [
             ("max_box_mm", self.max_box_mm),
             ("min_box_mm", self.min_box_mm),
@@ -79,28 +71,16 @@ impl VerifyParams {
             ("max_residual_mm", self.max_residual_mm),
         ] {
             if !(value.is_finite() && value > 0.0) {
-                bad.push(VerifyParamError {
-                    field,
-                    value,
-                    must: "a positive number of mm",
-                });
+                err(field, value, "a positive number of mm");
             }
         }
         if self.min_box_mm >= self.max_box_mm {
-            bad.push(VerifyParamError {
-                field: "min_box_mm",
-                value: self.min_box_mm,
-                must: "below max_box_mm",
-            });
+            err("min_box_mm", self.min_box_mm, "below max_box_mm");
         }
         if !(0.0..=1.0).contains(&self.min_confidence) {
-            bad.push(VerifyParamError {
-                field: "min_confidence",
-                value: self.min_confidence,
-                must: "0..=1",
-            });
+            err("min_confidence", self.min_confidence, "0..=1");
         }
-        bad
+        bad.into_result()
     }
 }
 
@@ -443,8 +423,8 @@ mod tests {
             min_confidence: 2.0,
             ..VerifyParams::default()
         };
-        let fields: Vec<_> = p.validate().iter().map(|e| e.field).collect();
+        let fields = p.validate().unwrap_err().fields();
         assert_eq!(fields, ["max_box_mm", "max_residual_mm", "min_confidence"]);
-        assert!(VerifyParams::default().validate().is_empty());
+        assert!(VerifyParams::default().validate().is_ok());
     }
 }

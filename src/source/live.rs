@@ -4,7 +4,7 @@
 //!
 //! The policy lives here and the device only opens, reads and closes, so the policy is tested
 //! with a scripted device (no camera needed) and the RealSense camera
-//! ([`crate::source::realsense::RealsenseCamera`], feature `realsense`) is one such device.
+//! (`source::realsense::RealsenseCamera`, feature `realsense`) is one such device.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
