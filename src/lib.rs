@@ -16,6 +16,7 @@ pub mod cloud;
 pub mod config;
 pub mod detect;
 pub mod eval;
+pub mod frame;
 pub mod params;
 pub mod pipeline;
 pub mod pose;

@@ -263,7 +263,7 @@ impl RunCmd {
                 let (counts, done) = (&counts, &done);
                 s.spawn(move || feed_watchdog(period / 2, counts, done));
             }
-            let summary = match teabud::source::live::open_input(&config, &stop) {
+            let summary = match teabud::source::open_input(&config, &stop) {
                 Ok(Some(source)) => Ok(Some(teabud::pipeline::run(
                     source, detect, &config, &options, sinks, &stop,
                 ))),

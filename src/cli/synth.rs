@@ -5,11 +5,11 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use teabud::cloud::ply;
 use teabud::eval::{GroundTruth, GtCloud};
+use teabud::frame::ColorImage;
 use teabud::pose::Pose;
 use teabud::source::RgbdFrame;
 use teabud::source::camera_file::CameraFile;
 use teabud::source::dir::DirWriter;
-use teabud::source::frame::ColorImage;
 use teabud::source::image::{depth_preview, write_rgb_bytes_png, write_rgb_png};
 
 use super::draw::Canvas;

@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use crate::cloud::Point;
 use crate::cloud::camera::Intrinsics;
-use crate::source::ColorImage;
+use crate::frame::ColorImage;
 
 /// The schema name and version every record carries; bumped on any incompatible change.
 pub const SCHEMA: &str = "teabud.poses/1";

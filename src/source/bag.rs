@@ -35,13 +35,12 @@ use std::sync::Arc;
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 
-use super::frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo};
-use crate::cloud::camera::{Distortion, Extrinsics, Intrinsics};
+use super::ros::{MAX_PAIR_SKEW_MS, extrinsics_of, intrinsics_from};
+use crate::cloud::camera::{Extrinsics, Intrinsics};
+use crate::frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo};
 
 /// The first line of every ROS 1 bag.
 pub const MAGIC: &[u8] = b"#ROSBAG V2.0\n";
-/// A depth frame is paired with a colour frame at most this far from it in time.
-pub const MAX_PAIR_SKEW_MS: f64 = 1000.0;
 /// Largest record header accepted (librealsense's are under 1 kB).
 const MAX_HEADER: u32 = 1 << 20;
 
@@ -252,46 +251,6 @@ fn classify(topic: &str) -> Topic {
     }
 }
 
-/// librealsense's names of its distortion models (`rs2_distortion_to_string`).
-pub(crate) fn distortion_from_name(name: &str) -> Option<Distortion> {
-    match name {
-        "None" | "" => Some(Distortion::None),
-        "Brown Conrady" => Some(Distortion::BrownConrady),
-        "Inverse Brown Conrady" => Some(Distortion::InverseBrownConrady),
-        "Kannala Brandt4" => Some(Distortion::KannalaBrandt4),
-        _ => None,
-    }
-}
-
-/// Intrinsics from a CameraInfo's size, K and D as librealsense fills them.
-pub(crate) fn intrinsics_from(
-    width: u32,
-    height: u32,
-    model: &str,
-    k: &[f64],
-    d: &[f64],
-) -> Result<Intrinsics, String> {
-    let model = distortion_from_name(model)
-        .ok_or_else(|| format!("distortion model `{model}` is not supported"))?;
-    if k.len() != 9 {
-        return Err(format!("K has {} values, not 9", k.len()));
-    }
-    let mut coeffs = [0.0f32; 5];
-    for (c, v) in coeffs.iter_mut().zip(d) {
-        *c = *v as f32;
-    }
-    Ok(Intrinsics {
-        width,
-        height,
-        fx: k[0] as f32,
-        fy: k[4] as f32,
-        ppx: k[2] as f32,
-        ppy: k[5] as f32,
-        model,
-        coeffs,
-    })
-}
-
 /// An image decoded from a bag.
 enum Image {
     Depth {
@@ -398,23 +357,6 @@ fn decode_transform(data: &[u8]) -> Result<Isometry3<f64>, String> {
         Translation3::new(t[0], t[1], t[2]),
         UnitQuaternion::from_quaternion(q),
     ))
-}
-
-/// Extrinsics (column-major rotation, as librealsense) of an isometry.
-pub(crate) fn extrinsics_of(iso: &Isometry3<f64>) -> Extrinsics {
-    let r = iso.rotation.to_rotation_matrix();
-    let m = r.matrix();
-    let mut rotation = [0.0f32; 9];
-    for c in 0..3 {
-        for row in 0..3 {
-            rotation[c * 3 + row] = m[(row, c)] as f32;
-        }
-    }
-    let t = iso.translation.vector;
-    Extrinsics {
-        rotation,
-        translation: [t.x as f32, t.y as f32, t.z as f32],
-    }
 }
 
 /// Frames of a ROS 1 bag recorded by librealsense.

@@ -27,9 +27,9 @@ use std::sync::Arc;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use rusqlite::{Connection, OpenFlags};
 
-use super::bag::{MAX_PAIR_SKEW_MS, distortion_from_name, extrinsics_of, intrinsics_from};
-use super::frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo};
+use super::ros::{MAX_PAIR_SKEW_MS, distortion_from_name, extrinsics_of, intrinsics_from};
 use crate::cloud::camera::{Extrinsics, Intrinsics};
+use crate::frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo};
 
 /// The first bytes of every SQLite 3 database.
 pub const MAGIC: &[u8] = b"SQLite format 3\0";

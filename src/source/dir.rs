@@ -14,10 +14,10 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use super::camera_file::CameraFile;
-use super::frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo};
 use super::image::{
     DepthImage, read_depth_png, read_rgb_png, write_depth_png, write_rgb_bytes_png,
 };
+use crate::frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo};
 
 /// One line of `frames.jsonl`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

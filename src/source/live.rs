@@ -1,6 +1,5 @@
 //! The live input: a camera behind the [`Device`] trait, kept delivering by [`LiveSource`]
-//! through start-up waits, drop-outs and bad frames, and [`open_input`], the choice between
-//! the camera and a recording that `teabud run` makes from `[source]`.
+//! through start-up waits, drop-outs and bad frames.
 //!
 //! The policy lives here and the device only opens, reads and closes, so the policy is tested
 //! with a scripted device (no camera needed) and the RealSense camera
@@ -9,10 +8,8 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use super::frame::{FrameSource, RgbdFrame, SourceError, StreamInfo};
-use super::repeat::Repeat;
 use super::retry::{Backoff, open_with_retry, reopen_with_retry};
-use crate::config::{Config, SourceInput};
+use crate::frame::{FrameSource, RgbdFrame, SourceError, StreamInfo};
 
 /// Why a device's read gave no frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -188,41 +185,6 @@ impl<D: Device> FrameSource for LiveSource<D> {
                 }
                 Err(Fault::Dropped(why)) => self.dropped(&why),
             }
-        }
-    }
-}
-
-/// The frames of `teabud run`: `[source] recording` (played `repeat` times), or the live
-/// camera of `[camera]` when `[source] input = "camera"`, waited for while it is not there.
-/// `Ok(None)`: `stop` was set while waiting for the camera.
-pub fn open_input(
-    config: &Config,
-    stop: &Arc<AtomicBool>,
-) -> Result<Option<Box<dyn FrameSource>>, SourceError> {
-    let src = &config.source;
-    match src.input {
-        SourceInput::Recording => {
-            tracing::info!(recording = %src.recording.display(), "teabud run: live service on a recording");
-            Ok(Some(Box::new(Repeat::open(&src.recording, src.repeat)?)))
-        }
-        #[cfg(feature = "realsense")]
-        SourceInput::Camera => {
-            let camera = super::realsense::RealsenseCamera::new(&config.camera)?;
-            let live = LiveSource::start(camera, Backoff::of(&config.camera), Arc::clone(stop))?;
-            if live.is_some() {
-                tracing::info!("teabud run: live service on the RealSense camera");
-            }
-            Ok(live.map(|l| Box::new(l) as Box<dyn FrameSource>))
-        }
-        #[cfg(not(feature = "realsense"))]
-        SourceInput::Camera => {
-            let _ = stop;
-            Err(SourceError::Device {
-                device: "[source] input = \"camera\"".into(),
-                message: "this teabud was built without the camera; build it with `cargo \
-                          build --release --features realsense` (docs/deploy.md)"
-                    .into(),
-            })
         }
     }
 }

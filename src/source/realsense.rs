@@ -26,11 +26,11 @@ use realsense_rust::pipeline::{ActivePipeline, FrameWaitError, InactivePipeline}
 use realsense_rust::processing_blocks::align::Align;
 use realsense_sys as sys;
 
-use super::frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo};
 use super::live::{Device, Fault, LiveSource};
 use super::retry::Backoff;
 use crate::cloud::camera::{Distortion, Extrinsics, Intrinsics};
 use crate::config::CameraConfig;
+use crate::frame::{ColorImage, FrameSource, RgbdFrame, SourceError, StreamInfo};
 
 /// The name errors of the live camera carry in place of a file.
 const CAMERA: &str = "realsense camera";

@@ -3,7 +3,8 @@
 
 use std::path::PathBuf;
 
-use super::frame::{FrameSource, RgbdFrame, SourceError, StreamInfo, open};
+use super::open;
+use crate::frame::{FrameSource, RgbdFrame, SourceError, StreamInfo};
 
 /// Plays the recording at `path` `times` times (0: forever). Frames keep their `seq` within
 /// a pass; timestamps continue across passes (each pass starts one frame interval after the

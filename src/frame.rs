@@ -1,6 +1,6 @@
 //! The frame type every source delivers, and the interface the pipeline pulls frames from.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 
 use serde::Serialize;
@@ -155,63 +155,4 @@ pub trait FrameSource: Send {
     /// The next frame, `None` at the end. After an error the source may still deliver
     /// nothing more; frames before the error were delivered.
     fn next_frame(&mut self) -> Option<Result<RgbdFrame, SourceError>>;
-}
-
-/// Opens a recording by path; its kind is told from its content (a directory with
-/// `camera.json`, a ROS 1 bag, a ROS 2 sqlite bag or the rosbag2 directory holding it).
-pub fn open(path: impl AsRef<Path>) -> Result<Box<dyn FrameSource>, SourceError> {
-    let path = path.as_ref();
-    if path.is_dir() {
-        if path.join("camera.json").is_file() {
-            return Ok(Box::new(super::dir::DirSource::open(path)?));
-        }
-        // A rosbag2 directory: metadata.yaml and one .db3.
-        let db3 = std::fs::read_dir(path)
-            .map_err(|source| SourceError::Io {
-                path: path.into(),
-                source,
-            })?
-            .filter_map(Result::ok)
-            .map(|e| e.path())
-            .find(|p| p.extension().is_some_and(|e| e == "db3"));
-        if let Some(db3) = db3 {
-            return Ok(Box::new(super::db3::Db3Source::open(db3)?));
-        }
-        return Err(SourceError::Unknown {
-            path: path.into(),
-            why: "a directory with neither camera.json nor a .db3".into(),
-        });
-    }
-    let mut head = [0u8; 16];
-    let n = {
-        use std::io::Read;
-        let mut f = std::fs::File::open(path).map_err(|source| SourceError::Io {
-            path: path.into(),
-            source,
-        })?;
-        let mut n = 0;
-        while n < head.len() {
-            match f.read(&mut head[n..]) {
-                Ok(0) => break,
-                Ok(k) => n += k,
-                Err(source) => {
-                    return Err(SourceError::Io {
-                        path: path.into(),
-                        source,
-                    });
-                }
-            }
-        }
-        n
-    };
-    if head[..n].starts_with(super::bag::MAGIC) {
-        return Ok(Box::new(super::bag::BagSource::open(path)?));
-    }
-    if head[..n].starts_with(super::db3::MAGIC) {
-        return Ok(Box::new(super::db3::Db3Source::open(path)?));
-    }
-    Err(SourceError::Unknown {
-        path: path.into(),
-        why: format!("starts with {:?}", String::from_utf8_lossy(&head[..n])),
-    })
 }
