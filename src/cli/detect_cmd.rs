@@ -7,7 +7,7 @@ use clap::Args;
 use teabud::detect::{DecodeParams, Detections, Detector, Model};
 use teabud::source::image::{read_rgb_image, write_rgb_png};
 
-use super::draw::Canvas;
+use teabud::sink::draw::Canvas;
 
 #[derive(Args)]
 pub struct DetectCmd {

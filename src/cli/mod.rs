@@ -12,7 +12,6 @@ macro_rules! outln {
 
 mod cloud_cmd;
 mod detect_cmd;
-mod draw;
 mod eval_detect;
 mod eval_extract;
 mod eval_pose;

@@ -13,11 +13,12 @@ use teabud::detect::{Detector, Model};
 use teabud::eval::{GroundTruth, GtCloud, MatchedBud, SceneTruth, TruthDetect, score_replay};
 use teabud::pipeline::stats::{RunSummary, Stat};
 use teabud::pipeline::{Detect, ModelDetect, RunOptions};
+use teabud::sink::annotate::Annotate;
+use teabud::sink::clouds::SaveClouds;
+use teabud::sink::collect::Collect;
+use teabud::sink::progress::Progress;
 use teabud::sink::{FrameOutput, OutputSpec, Sink, SinkError};
-use teabud::source::image::write_rgb_png;
 use teabud::source::repeat::Repeat;
-
-use super::draw::Canvas;
 
 /// Which detector a replay uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -338,18 +339,6 @@ fn feed_watchdog(
     }
 }
 
-/// Collects the outputs a scorer needs.
-struct Collect(Arc<Mutex<Vec<FrameOutput>>>);
-
-impl Sink for Collect {
-    fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
-        let mut f = frame.clone();
-        f.color = None;
-        self.0.lock().expect("not poisoned").push(f);
-        Ok(())
-    }
-}
-
 impl EvalReplayCmd {
     pub fn run(self) -> anyhow::Result<ExitCode> {
         let (config, detect, truth) = self.args.setup()?;
@@ -451,7 +440,7 @@ fn save_matched(
     frames: &[FrameOutput],
     pairs: &[MatchedBud],
 ) -> anyhow::Result<usize> {
-    create_dir(dir)?;
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let by_seq: std::collections::HashMap<u64, &FrameOutput> =
         frames.iter().map(|f| (f.record.seq, f)).collect();
     let truth_by_seq: std::collections::HashMap<u64, _> =
@@ -584,159 +573,4 @@ fn print_summary(s: &RunSummary) {
             ""
         }
     );
-}
-
-/// A progress bar on stderr (hidden when stderr is not a terminal).
-struct Progress(indicatif::ProgressBar);
-
-impl Progress {
-    fn new(total: Option<u64>) -> Self {
-        let bar = match total {
-            Some(n) => indicatif::ProgressBar::new(n),
-            None => indicatif::ProgressBar::no_length(),
-        };
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:40} {pos}/{len} frames {per_sec} {msg} [{elapsed_precise}]",
-            )
-            .expect("valid template"),
-        );
-        Self(bar)
-    }
-}
-
-impl Sink for Progress {
-    fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
-        let poses = frame
-            .record
-            .buds
-            .iter()
-            .filter(|b| b.pose.is_some())
-            .count();
-        self.0
-            .set_message(format!("{} buds, {poses} poses", frame.record.buds.len()));
-        self.0.inc(1);
-        Ok(())
-    }
-
-    fn flush(&mut self) -> Result<(), SinkError> {
-        self.0.finish_and_clear();
-        Ok(())
-    }
-}
-
-fn io_error(path: &Path, e: impl std::fmt::Display) -> SinkError {
-    SinkError::Io {
-        target: path.display().to_string(),
-        source: std::io::Error::other(e.to_string()),
-    }
-}
-
-fn create_dir(dir: &Path) -> Result<PathBuf, SinkError> {
-    std::fs::create_dir_all(dir).map_err(|e| io_error(dir, e))?;
-    Ok(dir.to_path_buf())
-}
-
-/// Frames with boxes (green: posed, yellow: posed without a stem in view, orange: no pose),
-/// pose axes and picking points.
-struct Annotate(PathBuf);
-
-impl Annotate {
-    fn new(dir: &Path) -> anyhow::Result<Self> {
-        Ok(Self(create_dir(dir)?))
-    }
-}
-
-impl Sink for Annotate {
-    fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
-        let Some(color) = &frame.color else {
-            return Ok(());
-        };
-        let mut canvas = Canvas::from_bytes(color.width, color.height, &color.rgb);
-        for (bud, pose) in frame.record.buds.iter().zip(&frame.camera_poses) {
-            // Caption: the bud's id in the record, its score, and the range to the origin
-            // (or that no pose was found); "stem?" when the cloud showed no stem.
-            let hidden = if bud.stem_hidden { " stem?" } else { "" };
-            let (text, bg) = match pose {
-                Some(p) => (
-                    format!(
-                        "{} {:.2} {:.0}mm{hidden}",
-                        bud.id,
-                        bud.score,
-                        p.origin.norm() * 1e3
-                    ),
-                    [30, 140, 30],
-                ),
-                None => (
-                    format!("{} {:.2} no pose", bud.id, bud.score),
-                    [200, 110, 0],
-                ),
-            };
-            canvas.label(bud.bbox[0], bud.bbox[1] - 10.0, &text, [255, 255, 255], bg);
-            match pose {
-                Some(p) => {
-                    let frame_colour = if bud.stem_hidden {
-                        [255, 230, 60]
-                    } else {
-                        [60, 255, 60]
-                    };
-                    canvas.rect(bud.bbox, frame_colour);
-                    canvas.axes(p, &frame.camera, 0.015);
-                    // The picking point, a white cross (its distance below the origin is the
-                    // same in every frame the record may be in).
-                    let d = bud.pose.as_ref().map_or(0.0, |r| {
-                        let o = nalgebra::Vector3::from(r.origin);
-                        (nalgebra::Vector3::from(r.picking_point) - o).norm()
-                    });
-                    let pick = p.picking_point(d);
-                    let [u, v] =
-                        frame
-                            .camera
-                            .project(&[pick.x as f32, pick.y as f32, pick.z as f32]);
-                    canvas.line([u - 3.0, v], [u + 3.0, v], [255, 255, 255], 1);
-                    canvas.line([u, v - 3.0], [u, v + 3.0], [255, 255, 255], 1);
-                }
-                None => canvas.rect(bud.bbox, [255, 150, 0]),
-            }
-        }
-        let path = self.0.join(format!("{:06}.png", frame.record.index));
-        write_rgb_png(&path, color.width, color.height, &canvas.rgb).map_err(|e| io_error(&path, e))
-    }
-}
-
-/// A PLY per bud: its cloud (grey), the searched vertices (red) and the graph's edges
-/// (yellow, sampled as points, so any point-cloud viewer shows them).
-struct SaveClouds(PathBuf);
-
-impl SaveClouds {
-    fn new(dir: &Path) -> anyhow::Result<Self> {
-        Ok(Self(create_dir(dir)?))
-    }
-}
-
-impl Sink for SaveClouds {
-    fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
-        for (id, c) in frame.clouds.iter().enumerate() {
-            let Some(c) = c else { continue };
-            let mut points = c.points.clone();
-            let mut colors = vec![[170, 170, 170]; points.len()];
-            if let Some(v0) = c.vertices.first() {
-                for v in &c.vertices[1..] {
-                    for k in 1..20 {
-                        let t = k as f32 / 20.0;
-                        points.push([0, 1, 2].map(|i| v0[i] + (v[i] - v0[i]) * t));
-                        colors.push([255, 220, 0]);
-                    }
-                }
-            }
-            points.extend_from_slice(&c.vertices);
-            colors.extend(std::iter::repeat_n([255, 0, 0], c.vertices.len()));
-            let path = self
-                .0
-                .join(format!("{:06}_bud{id:02}.ply", frame.record.index));
-            ply::write(&path, &points, Some(&colors), WriteFormat::BinaryLe)
-                .map_err(|e| io_error(&path, e))?;
-        }
-        Ok(())
-    }
 }

@@ -12,7 +12,7 @@ use teabud::source::camera_file::CameraFile;
 use teabud::source::dir::DirWriter;
 use teabud::source::image::{depth_preview, write_rgb_bytes_png, write_rgb_png};
 
-use super::draw::Canvas;
+use teabud::sink::draw::Canvas;
 use teabud::source::image::{DepthImage, write_depth_png};
 use teabud::source::synth::boxes::{BoxSceneParams, box_scene};
 use teabud::source::synth::clouds::{CloudSynthParams, generate_one};

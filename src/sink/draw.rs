@@ -1,12 +1,15 @@
 //! Drawing on RGB pictures: boxes, lines and a bud's pose axes projected by the camera.
 
-use teabud::cloud::camera::Intrinsics;
-use teabud::pose::Pose;
+use crate::cloud::camera::Intrinsics;
+use crate::pose::Pose;
 
 /// An RGB picture being drawn on.
 pub struct Canvas {
+    /// Width, pixels.
     pub width: usize,
+    /// Height, pixels.
     pub height: usize,
+    /// The pixels, row-major.
     pub rgb: Vec<[u8; 3]>,
 }
 
