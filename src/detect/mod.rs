@@ -7,6 +7,7 @@ pub mod decode;
 pub mod letterbox;
 pub mod metrics;
 pub mod model;
+pub mod stage;
 pub mod tta;
 
 pub use decode::{DecodeParams, Decoder, Detection, Detections, Layout, OutputShape};

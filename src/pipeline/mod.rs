@@ -17,7 +17,11 @@
 //! with more workers. The pose search of a bud stops at `budget.pose_ms` or at what is left
 //! of the frame's `budget.total_ms`, whichever comes first, and says it was cut short.
 
+mod detect;
 pub mod stats;
+
+pub use crate::detect::stage::{Detect, DetectError};
+pub use detect::ModelDetect;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
@@ -32,7 +36,7 @@ use crate::cloud::align::Aligner;
 use crate::cloud::camera::Intrinsics;
 use crate::cloud::extract::{DepthView, Extractor};
 use crate::config::{Config, Policy};
-use crate::detect::{DecodeParams, Detection, Detections, Detector};
+use crate::detect::{Detection, Detections};
 use crate::pose::verify::{Evidence, verify};
 use crate::pose::{Pose, PoseEstimator};
 use crate::sink::{
@@ -44,167 +48,6 @@ use stats::{Histogram, Misses, RunSummary, Stages};
 /// Paced replay: a gap between two frames' timestamps longer than this (ms) is a
 /// discontinuity, not a wait.
 const MAX_PACING_GAP_MS: f64 = 10_000.0;
-
-/// Why the detection stage failed a frame (recorded in its output; the run goes on).
-#[derive(Debug, thiserror::Error)]
-pub enum DetectError {
-    /// The detector sees colour, and the frame has none.
-    #[error("the frame has no colour image")]
-    NoColour,
-    /// The model failed on the frame.
-    #[error(transparent)]
-    Model(#[from] crate::detect::ModelError),
-    /// The mirrored view's thread is gone (it panicked); later frames run both views on the
-    /// detection thread.
-    #[error("the mirrored view's thread stopped")]
-    MirrorStopped,
-}
-
-/// The detection stage: a frame in, its detections (colour pixels) out.
-pub trait Detect: Send {
-    /// Class names, by class id.
-    fn names(&self) -> &[String];
-    /// Detects the buds of `frame` into `out` (cleared first). `hurry`: the pipeline is
-    /// behind (live policy: a frame waits for detection, or buds of an earlier frame wait
-    /// for a worker), so optional work (the mirrored view) is skipped.
-    /// Returns whether the frame was detected in a hurry. An error fails the frame
-    /// (recorded in its output), not the run.
-    fn detect(
-        &mut self,
-        frame: &RgbdFrame,
-        hurry: bool,
-        out: &mut Detections,
-    ) -> Result<bool, DetectError>;
-}
-
-/// The detector of a YOLO ONNX model. With `mirror` on, the mirrored view runs on a thread
-/// of its own (a clone of the model) while this one runs the frame itself.
-pub struct ModelDetect {
-    detector: Detector,
-    params: DecodeParams,
-    mirror: Option<MirrorThread>,
-}
-
-impl ModelDetect {
-    /// Wraps a loaded detector with its decoding settings; starts the mirrored view's
-    /// thread when `params.mirror` is on (if the thread cannot start, both views run here).
-    pub fn new(detector: Detector, params: DecodeParams) -> Self {
-        let mirror = if params.mirror {
-            MirrorThread::start(detector.model().clone())
-                .map_err(|e| warn!("the mirrored view runs on the detect thread: {e}"))
-                .ok()
-        } else {
-            None
-        };
-        Self {
-            detector,
-            params,
-            mirror,
-        }
-    }
-}
-
-impl Detect for ModelDetect {
-    fn names(&self) -> &[String] {
-        self.detector.model().names()
-    }
-
-    fn detect(
-        &mut self,
-        frame: &RgbdFrame,
-        hurry: bool,
-        out: &mut Detections,
-    ) -> Result<bool, DetectError> {
-        let Some(c) = &frame.color else {
-            out.clear();
-            return Err(DetectError::NoColour);
-        };
-        let size = [c.width, c.height];
-        if !self.params.mirror || hurry {
-            let single = DecodeParams {
-                mirror: false,
-                ..self.params
-            };
-            self.detector.detect(&c.rgb, size, &single, out)?;
-            return Ok(self.params.mirror);
-        }
-        let Some(mirror) = &mut self.mirror else {
-            self.detector.detect(&c.rgb, size, &self.params, out)?;
-            return Ok(false);
-        };
-        self.detector.prepare(&c.rgb, size);
-        let (mut input, output) = mirror.buffers.take().unwrap_or_default();
-        self.detector.mirrored_input(&mut input);
-        let sent = mirror
-            .to
-            .as_ref()
-            .is_some_and(|to| to.send((input, output)).is_ok());
-        let own = self.detector.run();
-        let back = if sent { mirror.from.recv().ok() } else { None };
-        let Some((input, mut output, run)) = back else {
-            // The thread is gone (it panicked): this frame fails, later ones run both views
-            // on this thread.
-            out.clear();
-            self.mirror = None;
-            return Err(DetectError::MirrorStopped);
-        };
-        let result = own.and(run).map_err(DetectError::from);
-        if result.is_ok() {
-            self.detector.finish(Some(&mut output), &self.params, out);
-        } else {
-            out.clear();
-        }
-        mirror.buffers = Some((input, output));
-        result.map(|()| false)
-    }
-}
-
-/// Input and output buffers of the mirrored view, passed to its thread and back.
-type MirrorBuffers = (Vec<f32>, Vec<f32>);
-/// The buffers back from the mirrored view's thread, with how its run went.
-type MirrorRun = (Vec<f32>, Vec<f32>, Result<(), crate::detect::ModelError>);
-
-/// The thread that runs the mirrored view: an input in, the model's raw output back, the
-/// buffers reused across frames.
-struct MirrorThread {
-    to: Option<Sender<MirrorBuffers>>,
-    from: Receiver<MirrorRun>,
-    buffers: Option<MirrorBuffers>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl MirrorThread {
-    fn start(model: crate::detect::Model) -> std::io::Result<Self> {
-        let (to, inputs) = bounded::<MirrorBuffers>(1);
-        let (outputs, from) = bounded(1);
-        let thread = std::thread::Builder::new()
-            .name("detect-mirror".into())
-            .spawn(move || {
-                for (input, mut output) in inputs {
-                    let run = model.run(&input, &mut output);
-                    if outputs.send((input, output, run)).is_err() {
-                        return;
-                    }
-                }
-            })?;
-        Ok(Self {
-            to: Some(to),
-            from,
-            buffers: None,
-            thread: Some(thread),
-        })
-    }
-}
-
-impl Drop for MirrorThread {
-    fn drop(&mut self) {
-        // Closing the input channel ends the thread's loop.
-        self.to = None;
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
 
 /// How one run is driven.
 #[derive(Debug, Clone, Default)]
