@@ -16,10 +16,16 @@ pub struct EvalPoseCmd {
     /// Directory holding gt.json and its PLY files.
     dir: PathBuf,
     /// Methods to compare. `pca`: the baseline; `opvsm`: the settings of this command line
-    /// (the shipped defaults); `opvsm-paper`: the paper's equal-spacing start and frame;
-    /// `opvsm-axis`, `opvsm-tips`: other starts of ours; `opvsm-geo-stemaxis`,
+    /// (the shipped defaults); the paper's method (its loss, search and frame, no denoising)
+    /// under the two readings of its equal-spacing start: `opvsm-paper` (equal spacing in
+    /// the cloud's point order) and `opvsm-paper-axis` (equal spacing along the principal
+    /// axis); `opvsm-axis`, `opvsm-tips`: other starts of ours; `opvsm-geo-stemaxis`,
     /// `opvsm-geo-stem`: the geodesic start with the stem-line refinements.
-    #[arg(long, value_delimiter = ',', default_value = "pca,opvsm-paper,opvsm")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "pca,opvsm-paper,opvsm-paper-axis,opvsm"
+    )]
     methods: Vec<String>,
     /// Evaluate only the first N clouds.
     #[arg(long)]
@@ -48,6 +54,9 @@ fn variant(name: &str, base: &PoseArgs) -> anyhow::Result<PoseParams> {
         "opvsm" => {}
         // The paper: equal-spacing start, roles as initialised, its frame.
         "opvsm-paper" => (p.init, p.refine, p.denoise) = (Init::Paper, Refine::Off, None),
+        // The paper read as equal spacing along the cloud's principal axis (both ends tried
+        // as v0's, the lower loss kept).
+        "opvsm-paper-axis" => (p.init, p.refine, p.denoise) = (Init::PaperAxis, Refine::Off, None),
         "opvsm-axis" => (p.init, p.refine) = (Init::Axis, Refine::Off),
         "opvsm-tips" => (p.init, p.refine) = (Init::Tips, Refine::Off),
         "opvsm-geo" => (p.init, p.refine) = (Init::Geodesic, Refine::Off),

@@ -119,7 +119,8 @@ pub struct PoseArgs {
     #[arg(long, default_value = "0.002,0.002,0.001", value_parser = parse_vec3)]
     voxel: [f32; 3],
     /// Start(s) of the search: `hypotheses` (default: up to four starts, the best-supported
-    /// stem wins), `geodesic`, `tips`, `axis`, `multi`, or the paper's `paper`.
+    /// stem wins), `geodesic`, `tips`, `axis`, `multi`, or the paper's under its two
+    /// readings: `paper` (equal spacing in point order), `paper-axis` (along the main axis).
     #[arg(long, value_enum, default_value_t = Init::Hypotheses)]
     init: Init,
     /// Refinement after the search: `junction` (default), `stem`, `stemaxis`, or `off`, the

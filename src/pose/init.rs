@@ -1,8 +1,9 @@
 //! Initial vertex sets of the search.
 //!
 //! The paper "selects vertices from the pointcloud at equal spacing" and loses its 10 % to
-//! local optima from that start. [`Init::Paper`] reproduces it (points at equal index
-//! spacing in the cloud's canonical voxel order). The others are ours, measured in
+//! local optima from that start. [`Init::Paper`] reproduces it read as points at equal index
+//! spacing in the cloud's canonical voxel order, [`Init::PaperAxis`] read as points at equal
+//! steps along the cloud's principal axis. The others are ours, measured in
 //! `docs/pose.md`: [`Init::Geodesic`] (the best single start), [`Init::Tips`], [`Init::Axis`],
 //! and the estimator's [`Init::Hypotheses`] over them (the default). Every start is a
 //! function of the point set alone (ties broken by coordinates or canonical index), so
@@ -18,8 +19,15 @@ use crate::cloud::{Point, dist2};
 )]
 #[serde(rename_all = "lowercase")]
 pub enum Init {
-    /// The paper's: equal spacing through the cloud, one start.
+    /// The paper's, read as equal spacing in the cloud's point order: one start.
     Paper,
+    /// The paper's, read as equal spacing along the cloud's principal axis: the points
+    /// nearest n + 1 equal steps of the cloud's extent along its first axis, given the roles
+    /// their places suggest (v1, the stem's end, at one end; v0, the bifurcation, one step
+    /// in; the tips beyond); each end tried as the stem's (the lower loss wins).
+    #[value(name = "paper-axis")]
+    #[serde(rename = "paper-axis")]
+    PaperAxis,
     /// Ours: along the principal axis, both orientations.
     Axis,
     /// Ours: the cloud's extremities (farthest-point sampling) as stem, bud and leaf tips,
@@ -37,6 +45,13 @@ pub enum Init {
     /// ([`crate::pose::PoseParams::spare_arms`]); the best supported wins
     /// ([`crate::pose::refine::stem_support`]). Handled by the estimator.
     Hypotheses,
+}
+
+impl Init {
+    /// Whether this is one of the paper's starts (no stem choice or stem support after it).
+    pub fn is_paper(self) -> bool {
+        matches!(self, Init::Paper | Init::PaperAxis)
+    }
 }
 
 /// Most initial sets one search may get (`Multi`: geodesic, tips and axis both ways).
@@ -62,6 +77,11 @@ pub fn initial_sets(
     match init {
         Init::Paper => {
             let _ = out.push((0..=n).map(|i| (i * z / (n + 1)) as u32).collect());
+        }
+        Init::PaperAxis => {
+            for sign in [1.0, -1.0] {
+                let _ = out.push(equal_steps_along_axis(cloud, axes, n, sign));
+            }
         }
         Init::Axis => {
             for sign in [1.0, -1.0] {
@@ -452,6 +472,44 @@ fn far_from(cloud: &[Point], score: impl Fn(&Point) -> f32) -> u32 {
     best.1
 }
 
+/// `n + 1` distinct points nearest equal steps of the cloud's extent along its first axis
+/// (oriented by `sign`), from its low end to its high end (ties go to the lower index), as
+/// v1, v0, v2, .., vn: the stem's end first along the axis, then the bifurcation.
+fn equal_steps_along_axis(cloud: &[Point], axes: &Axes, n: usize, sign: f64) -> VertexIndices {
+    let c = axes.centroid;
+    let a = axes.axes[0] * sign;
+    let proj = |p: &Point| {
+        (p[0] as f64 - c.x) * a.x + (p[1] as f64 - c.y) * a.y + (p[2] as f64 - c.z) * a.z
+    };
+    let (lo, hi) = cloud
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            let s = proj(p);
+            (lo.min(s), hi.max(s))
+        });
+    let mut v = VertexIndices::new();
+    for i in 0..=n {
+        let target = lo + (hi - lo) * i as f64 / n as f64;
+        let best = cloud
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| !v.contains(&(*k as u32)))
+            .min_by(|(_, p), (_, q)| {
+                (proj(p) - target)
+                    .abs()
+                    .total_cmp(&(proj(q) - target).abs())
+            })
+            .map(|(k, _)| k as u32);
+        if let Some(k) = best {
+            let _ = v.push(k);
+        }
+    }
+    if v.len() > 1 {
+        v.swap(0, 1);
+    }
+    v
+}
+
 fn axis_start(cloud: &[Point], axes: &Axes, n: usize, sign: f64) -> VertexIndices {
     let c = axes.centroid;
     let a1 = axes.axes[0] * sign;
@@ -516,6 +574,41 @@ fn nearest_free(cloud: &[Point], taken: &[u32], target: &Point) -> u32 {
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    /// The paper's axis reading puts the vertices at equal steps along the cloud's length,
+    /// the stem's end and the bifurcation first, one start from each end.
+    #[test]
+    fn the_paper_axis_start_steps_evenly_along_the_cloud_from_both_ends() {
+        // A line of 31 points 1 mm apart along x (shuffled order), slightly thick in y.
+        let cloud: Vec<Point> = (0..31)
+            .map(|i| ((i * 17) % 31) as f32)
+            .map(|k| [k * 1e-3, (k as i32 % 2) as f32 * 1e-4, 0.3])
+            .collect();
+        let axes = super::super::pca::principal_axes(&cloud);
+        let starts = initial_sets(
+            &cloud,
+            &axes,
+            3,
+            Init::PaperAxis,
+            [0.0; 3],
+            &mut Geodesic::default(),
+        );
+        assert_eq!(starts.len(), 2);
+        let xs = |v: &VertexIndices| -> Vec<i32> {
+            v.iter()
+                .map(|&i| (cloud[i as usize][0] * 1e3).round() as i32)
+                .collect()
+        };
+        let (a, b) = (xs(&starts[0]), xs(&starts[1]));
+        let (mut fwd, mut back) = (a.clone(), b.clone());
+        // Steps at 0, 10, 20, 30 mm from one end (v1 the first, v0 the second) and from the
+        // other (the axis' sign is the eigen solver's).
+        if fwd[1] != 0 {
+            std::mem::swap(&mut fwd, &mut back);
+        }
+        assert_eq!(fwd, [10, 0, 20, 30], "{a:?} {b:?}");
+        assert_eq!(back, [20, 30, 10, 0], "{a:?} {b:?}");
+    }
 
     #[test]
     fn node_heap_pops_each_node_once_in_distance_order() {

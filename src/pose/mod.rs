@@ -502,7 +502,7 @@ impl PoseEstimator {
         let best = best.expect("at least one initial set");
         let mut vertices: heapless::Vec<Point, MAX_VERTICES> =
             best.vertices.iter().map(|&i| cloud[i as usize]).collect();
-        if start != init::Init::Paper {
+        if !start.is_paper() {
             let rooted = start == init::Init::Geodesic && up.iter().any(|&c| c != 0.0);
             let weight = if rooted { ROOTED_STEM_WEIGHT } else { 1.0 };
             refine::stem_first(cloud, &mut vertices, up, weight, &mut self.owners);
@@ -517,7 +517,7 @@ impl PoseEstimator {
             params.viewpoint,
             &mut self.refine,
         );
-        let support = (start != init::Init::Paper && params.refine == refine::Refine::Junction)
+        let support = (!start.is_paper() && params.refine == refine::Refine::Junction)
             .then(|| self.other_stems(cloud, params, &mut vertices, &mut pose));
         Fit {
             vertices,
