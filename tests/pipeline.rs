@@ -830,8 +830,12 @@ fn sigterm_during_each_fault_ends_the_run_and_accounts_for_every_frame() {
                 let _ = done_tx.send(s);
             });
             if fault == "camera away" {
-                // SIGTERM once the source has been waiting through a few failed reopens.
-                while away.load(std::sync::atomic::Ordering::Relaxed) < 3 {
+                // SIGTERM once the source has been waiting through a few failed reopens (or
+                // after a minute, when the run failed before: the checks below then say so).
+                let t = std::time::Instant::now();
+                while away.load(std::sync::atomic::Ordering::Relaxed) < 3
+                    && t.elapsed() < Duration::from_secs(60)
+                {
                     std::thread::sleep(Duration::from_millis(5));
                 }
                 stop.store(true, std::sync::atomic::Ordering::Relaxed);

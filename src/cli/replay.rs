@@ -264,13 +264,11 @@ impl RunCmd {
                 let (counts, done) = (&counts, &done);
                 s.spawn(move || feed_watchdog(period / 2, counts, done));
             }
-            let summary = match teabud::source::open_input(&config, &stop) {
-                Ok(Some(source)) => Ok(Some(teabud::pipeline::run(
-                    source, detect, &config, &options, sinks, &stop,
-                ))),
-                Ok(None) => Ok(None),
-                Err(e) => Err(e),
-            };
+            let summary = teabud::source::open_input(&config, &stop).map(|source| {
+                source.map(|source| {
+                    teabud::pipeline::run(source, detect, &config, &options, sinks, &stop)
+                })
+            });
             done.store(true, std::sync::atomic::Ordering::Relaxed);
             summary
         });
@@ -299,12 +297,7 @@ struct CountSink(Arc<Counts>);
 impl Sink for CountSink {
     fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
         use std::sync::atomic::Ordering::Relaxed;
-        let poses = frame
-            .record
-            .buds
-            .iter()
-            .filter(|b| b.pose.is_some())
-            .count();
+        let poses = frame.record.poses();
         self.0.frames.fetch_add(1, Relaxed);
         self.0.poses.fetch_add(poses as u64, Relaxed);
         Ok(())

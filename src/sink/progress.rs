@@ -24,12 +24,7 @@ impl Progress {
 
 impl Sink for Progress {
     fn emit(&mut self, frame: &FrameOutput) -> Result<(), SinkError> {
-        let poses = frame
-            .record
-            .buds
-            .iter()
-            .filter(|b| b.pose.is_some())
-            .count();
+        let poses = frame.record.poses();
         self.0
             .set_message(format!("{} buds, {poses} poses", frame.record.buds.len()));
         self.0.inc(1);

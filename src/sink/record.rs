@@ -41,6 +41,13 @@ pub struct FrameRecord {
     pub times_ms: FrameTimes,
 }
 
+impl FrameRecord {
+    /// Buds with a pose (the targets).
+    pub fn poses(&self) -> usize {
+        self.buds.iter().filter(|b| b.pose.is_some()).count()
+    }
+}
+
 /// Frame-level times, milliseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct FrameTimes {
