@@ -11,22 +11,21 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::cloud::extract::ExtractParams;
-use crate::detect::DecodeParams;
-use crate::pose::init::Init;
-use crate::pose::refine::Refine;
-use crate::pose::verify::VerifyParams;
-use crate::pose::{Denoise, Method, PoseParams};
-
-/// The default configuration file, every field with its default and what it does
-/// (`teabud config --print-default`; a test checks it parses to [`Config::default`]).
-pub const DEFAULT_TOML: &str = include_str!("../deploy/teabud.toml");
+pub use crate::cloud::extract::ExtractParams;
+pub use crate::detect::DetectConfig;
+use crate::params::{
+    Field, NonNegative, ParamErrors, Positive, PositiveAtMost, Section, render_value,
+};
+pub use crate::pose::PoseConfig;
+pub use crate::pose::verify::VerifyParams;
 
 /// The longest budget a stage can be given, ms (an hour): longer is a typo, and would
 /// overflow the deadline's arithmetic.
 pub const MAX_BUDGET_MS: f64 = 3_600_000.0;
 
-/// The whole configuration.
+/// The whole configuration: one section per stage, each declared once with
+/// [`section!`](crate::section) (doc, type, default, range), from which the documented
+/// default file ([`default_toml`]) and the command-line flags follow.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
@@ -50,6 +49,100 @@ pub struct Config {
     pub camera: CameraConfig,
 }
 
+/// One section's declaration, as the generated file and the flags read it.
+#[derive(Debug, Clone, Copy)]
+pub struct SectionInfo {
+    /// Its name in the file.
+    pub name: &'static str,
+    /// Its doc, one entry per line.
+    pub doc: &'static [&'static str],
+    /// Its fields, in declaration order.
+    pub fields: &'static [Field],
+}
+
+fn info<S: Section>() -> SectionInfo {
+    SectionInfo {
+        name: S::NAME,
+        doc: S::DOC,
+        fields: S::FIELDS,
+    }
+}
+
+/// Every section, in the order of [`Config`] and of the file.
+pub fn sections() -> [SectionInfo; 9] {
+    [
+        info::<DetectConfig>(),
+        info::<ExtractParams>(),
+        info::<PoseConfig>(),
+        info::<VerifyParams>(),
+        info::<BudgetConfig>(),
+        info::<PipelineConfig>(),
+        info::<OutputConfig>(),
+        info::<SourceConfig>(),
+        info::<CameraConfig>(),
+    ]
+}
+
+/// The documented default configuration file, generated from the declarations: every
+/// section and field with its doc, range and default (`teabud config --print-default`;
+/// `deploy/teabud.toml` is this text, a test checks it).
+pub fn default_toml() -> String {
+    let defaults = toml::Value::try_from(Config::default()).expect("the default serialises");
+    let mut out = String::from(
+        "# teabud configuration: every field with its default. `teabud config --print-default`\n\
+         # prints this file; every section and field may be left out (the default applies), and\n\
+         # each field has a flag `--SECTION-FIELD VALUE` (underscores as dashes) on `teabud\n\
+         # replay`, `run`, `eval-replay` and `config --check`. Unknown keys are errors. Units\n\
+         # are in the names (_m metres, _mm millimetres, _ms milliseconds, _us microseconds).\n",
+    );
+    for section in sections() {
+        out.push('\n');
+        for line in section.doc {
+            out.push_str(&format!("#{line}\n"));
+        }
+        out.push_str(&format!("[{}]\n", section.name));
+        let table = defaults.get(section.name).and_then(|v| v.as_table());
+        for field in section.fields {
+            for line in field.doc {
+                out.push_str(&format!("#{line}\n"));
+            }
+            if let Some(range) = (field.range)() {
+                out.push_str(&format!("# Range: {range}.\n"));
+            }
+            match table.and_then(|t| t.get(field.key)) {
+                Some(v) => out.push_str(&format!("{} = {}\n", field.key, render_value(v))),
+                None => out.push_str(&format!("# {} is unset by default.\n", field.key)),
+            }
+        }
+    }
+    out
+}
+
+/// A value given on the command line for one field, `--SECTION-FIELD VALUE`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Override {
+    /// The section (`pose`).
+    pub section: &'static str,
+    /// The field (`max_points`).
+    pub key: &'static str,
+    /// The value, as the field's type reads it.
+    pub value: toml::Value,
+}
+
+crate::section! {
+    /// What teabud run reads: "recording" (the recording below, played at its
+    /// timestamps, `repeat` times) or "camera" (the live RealSense of `[camera]`; needs a build
+    /// with the `realsense` feature, see docs/deploy.md).
+    pub struct SourceConfig("source") {
+        /// recording or camera.
+        pub input: SourceInput = SourceInput::Recording;
+        /// The recording played (directory format, .bag or .db3).
+        pub recording: PathBuf = PathBuf::from("samples/field");
+        /// Times it is played (0: forever).
+        pub repeat: u64 = 1;
+    }
+}
+
 /// Where `teabud run` takes its frames from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -61,296 +154,73 @@ pub enum SourceInput {
     Camera,
 }
 
-/// `[source]`: the frames of `teabud run`: a recording played in real time, or the camera.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SourceConfig {
-    /// `recording` or `camera`.
-    pub input: SourceInput,
-    /// Recording played (directory format, .bag or .db3).
-    pub recording: PathBuf,
-    /// Times it is played (0: forever).
-    pub repeat: u64,
-}
-
-impl Default for SourceConfig {
-    fn default() -> Self {
-        Self {
-            input: SourceInput::Recording,
-            recording: PathBuf::from("samples/field"),
-            repeat: 1,
-        }
-    }
-}
-
-/// `[camera]`: the live RealSense D4xx (feature `realsense`): both streams' resolution and
-/// rate, exposure, alignment, and how a camera that drops out is reconnected.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct CameraConfig {
-    /// Serial number of the camera to open; empty: the first one found.
-    pub serial: String,
-    /// Width of the colour and the depth stream, pixels.
-    pub width: u32,
-    /// Height of both streams, pixels.
-    pub height: u32,
-    /// Frame rate of both streams, frames per second.
-    pub fps: u32,
-    /// Colour sensor exposure, microseconds; 0: auto exposure.
-    pub color_exposure_us: f32,
-    /// Depth sensor exposure, microseconds; 0: auto exposure.
-    pub depth_exposure_us: f32,
-    /// Align depth to colour with librealsense's align block.
-    pub align: bool,
-    /// Waiting longer than this for a frame counts the camera as dropped, ms.
-    pub frame_timeout_ms: u64,
-    /// First wait before reconnecting a dropped camera, ms; doubled after each failed try.
-    pub reconnect_initial_ms: u64,
-    /// Longest wait between reconnection tries, ms.
-    pub reconnect_max_ms: u64,
-    /// Failed reconnection tries in a row before the source gives up (0: never).
-    pub reconnect_attempts: u32,
-}
-
-impl Default for CameraConfig {
-    fn default() -> Self {
-        Self {
-            serial: String::new(),
-            width: 640,
-            height: 480,
-            fps: 30,
-            color_exposure_us: 0.0,
-            depth_exposure_us: 0.0,
-            align: true,
-            frame_timeout_ms: 1000,
-            reconnect_initial_ms: 250,
-            reconnect_max_ms: 8000,
-            reconnect_attempts: 0,
-        }
+crate::section! {
+    /// The live RealSense D4xx (feature `realsense`; `teabud record`, `[source] input =
+    /// "camera"`): both streams' resolution and rate, exposure, alignment, and how a camera
+    /// that drops out is reconnected.
+    pub struct CameraConfig("camera") {
+        /// Serial number of the camera to open; empty: the first one found.
+        pub serial: String = String::new();
+        /// Width of the colour (RGB8) and the depth (Z16) stream, pixels.
+        pub width: u32 = 640, in 1..=4096;
+        /// Height of both streams, pixels.
+        pub height: u32 = 480, in 1..=4096;
+        /// Frame rate of both streams, frames per second.
+        pub fps: u32 = 30, in 1..=300;
+        /// Colour sensor exposure, microseconds; 0: auto exposure.
+        pub color_exposure_us: f32 = 0.0, in NonNegative;
+        /// Depth sensor exposure, microseconds; 0: auto exposure.
+        pub depth_exposure_us: f32 = 0.0, in NonNegative;
+        /// Align depth to colour in librealsense (its align block); false: raw depth,
+        /// aligned later.
+        pub align: bool = true;
+        /// No frame for this long counts the camera as dropped: it is closed and reconnected,
+        /// ms.
+        pub frame_timeout_ms: u64 = 1000, in Positive;
+        /// First wait before reconnecting a dropped camera, ms; doubled after each failed
+        /// try up to reconnect_max_ms.
+        pub reconnect_initial_ms: u64 = 250, in Positive;
+        /// Longest wait between reconnection tries, ms.
+        pub reconnect_max_ms: u64 = 8000, in Positive;
+        /// Failed reconnection tries in a row before the source gives up (0: never).
+        pub reconnect_attempts: u32 = 0;
     }
 }
 
 impl CameraConfig {
-    /// Checks the values; the message names each bad field.
-    pub fn validate(&self) -> Result<(), String> {
-        let mut bad = Vec::new();
-        if !(1..=4096).contains(&self.width) || !(1..=4096).contains(&self.height) {
-            bad.push(format!(
-                "camera.width x height = {} x {} (must be 1..=4096 each)",
-                self.width, self.height
-            ));
+    /// Checks the values; the error names each bad field.
+    pub fn validate(&self) -> Result<(), ParamErrors> {
+        let mut bad = ParamErrors::default();
+        self.check_ranges(&mut bad);
+        if self.reconnect_max_ms < self.reconnect_initial_ms {
+            bad.push(
+                "camera",
+                "reconnect_initial_ms",
+                format!(
+                    "{} with reconnect_max_ms = {} (need initial <= max)",
+                    self.reconnect_initial_ms, self.reconnect_max_ms
+                ),
+            );
         }
-        if !(1..=300).contains(&self.fps) {
-            bad.push(format!("camera.fps = {} (must be 1..=300)", self.fps));
-        }
-        for (name, v) in [
-            ("color_exposure_us", self.color_exposure_us),
-            ("depth_exposure_us", self.depth_exposure_us),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                bad.push(format!("camera.{name} = {v} (must be >= 0; 0: auto)"));
-            }
-        }
-        if self.frame_timeout_ms == 0 {
-            bad.push("camera.frame_timeout_ms = 0 (must be positive)".into());
-        }
-        if self.reconnect_initial_ms == 0 || self.reconnect_max_ms < self.reconnect_initial_ms {
-            bad.push(format!(
-                "camera.reconnect_initial_ms = {}, reconnect_max_ms = {} (need 0 < initial <= max)",
-                self.reconnect_initial_ms, self.reconnect_max_ms
-            ));
-        }
-        if bad.is_empty() {
-            Ok(())
-        } else {
-            Err(bad.join("; "))
-        }
+        bad.into_result()
     }
 }
 
-/// `[detect]`: the model and its decoding.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DetectConfig {
-    /// ONNX model (YOLOv5 or YOLOv8/11 layout); relative paths are relative to the working
-    /// directory.
-    pub model: PathBuf,
-    /// Confidence threshold.
-    pub confidence: f32,
-    /// IoU threshold of the per-class NMS.
-    pub iou: f32,
-    /// Most detections per frame (at most 300).
-    pub max_detections: usize,
-    /// Class names when the model carries none (ultralytics exports carry them).
-    pub class_names: Vec<String>,
-    /// Mirror test-time augmentation: the model also sees the frame mirrored and the two
-    /// views' boxes are fused (`confidence` then applies to the fused score). The mirrored
-    /// view runs on a second thread; under the live policy it is skipped for a frame while
-    /// the pipeline is behind (a frame waiting for detection, or buds for a worker).
-    pub mirror: bool,
-}
-
-impl Default for DetectConfig {
-    fn default() -> Self {
-        let d = DecodeParams::default();
-        Self {
-            model: PathBuf::from("models/yolov5n-cbg-sim-352x288.onnx"),
-            confidence: d.confidence,
-            iou: d.iou,
-            max_detections: d.max_detections,
-            class_names: Vec::new(),
-            mirror: d.mirror,
-        }
-    }
-}
-
-impl DetectConfig {
-    /// The decoder's settings.
-    pub fn decode(&self) -> DecodeParams {
-        DecodeParams {
-            confidence: self.confidence,
-            iou: self.iou,
-            max_detections: self.max_detections,
-            mirror: self.mirror,
-        }
-    }
-}
-
-/// `[pose]`: the estimator (see `docs/pose.md`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PoseConfig {
-    /// `opvsm` or `pca`.
-    pub method: Method,
-    /// Graph size n (3: BL1, 4: BL2).
-    pub n: usize,
-    /// Spare arms of the last start hypothesis (0: that hypothesis is not tried).
-    pub spare_arms: usize,
-    /// Drop the points farther than this from the fitted graph and fit again, mm (0: off).
-    pub trim_mm: f64,
-    /// Neighbours tried per query vertex.
-    pub k: usize,
-    /// Iteration limit T per bud.
-    pub max_iterations: usize,
-    /// Most points handed to the search.
-    pub max_points: usize,
-    /// Start of the search.
-    pub init: Init,
-    /// Refinement after the search (`off`: the paper's frame).
-    pub refine: Refine,
-    /// Picking point below the origin along the stem, mm.
-    pub picking_mm: f64,
-    /// World-up in the camera frame (the stem prior); overridden by `output.camera_to_base`
-    /// when that is set (the base's +Z seen from the camera), and by a frame's own `up`
-    /// when its source carries one (a recording's `frames.jsonl`).
-    pub up: [f64; 3],
-    /// Ray-median denoising radius for noisy clouds, mm (0: off).
-    pub denoise_mm: f32,
-    /// Denoise only clouds noisier than this, mm.
-    pub denoise_threshold_mm: f32,
-    /// Stem axis depth behind its visible surface, mm.
-    pub stem_axis_depth_mm: f64,
-    /// A cloud that shows no stem gets its pose from the bud and the leaf (`stem_hidden` in
-    /// the output); false leaves the search's guess.
-    pub hidden_stem: bool,
-    /// How far the reported Z leans towards a measured up (`output.camera_to_base`, or the
-    /// frame's own), as a share of the angle between them (0: not at all); `up` above is a
-    /// guess and is not leant towards. A hidden stem's pose (from the bud and the leaf) is
-    /// leant too.
-    pub up_prior: f64,
-    /// A stem found more than this from a measured up is taken for a leaf or another object,
-    /// and the pose is built as for a hidden stem (`stem_hidden`), degrees; 180: off.
-    pub max_stem_tilt_deg: f64,
-    /// The spread of a shoot's tilt from a measured up (as for `up_prior`) in the plane
-    /// through the camera and its stem, degrees: the reported stem is leant towards up in
-    /// that plane by v / (v + prior^2) of the angle, v the variance of its slope in depth as
-    /// its points measure it, before `up_prior`'s lean; 0: off.
-    pub view_prior_deg: f64,
-}
-
-impl Default for PoseConfig {
-    fn default() -> Self {
-        // The estimator's defaults, in the file's units (written out so that the file's
-        // decimal values parse to exactly these).
-        let p = PoseParams::default();
-        Self {
-            method: p.method,
-            n: p.n,
-            spare_arms: p.spare_arms,
-            trim_mm: p.trim * 1e3,
-            k: p.k,
-            max_iterations: p.max_iterations,
-            max_points: p.max_points,
-            init: p.init,
-            refine: p.refine,
-            picking_mm: 5.0,
-            up: p.up,
-            denoise_mm: 1.5,
-            denoise_threshold_mm: 1.5,
-            stem_axis_depth_mm: 1.1,
-            hidden_stem: p.hidden_stem,
-            up_prior: p.up_prior,
-            max_stem_tilt_deg: crate::pose::MAX_STEM_TILT_DEG,
-            view_prior_deg: crate::pose::VIEW_PRIOR_DEG,
-        }
-    }
-}
-
-impl PoseConfig {
-    /// The estimator's parameters, with `budget` as its time budget.
-    pub fn params(&self, budget: std::time::Duration) -> PoseParams {
-        let d = Denoise::default();
-        PoseParams {
-            method: self.method,
-            denoise: (self.denoise_mm > 0.0).then(|| Denoise {
-                radius: self.denoise_mm / 1e3,
-                threshold: self.denoise_threshold_mm / 1e3,
-                ..d
-            }),
-            n: self.n,
-            spare_arms: self.spare_arms,
-            trim: self.trim_mm / 1e3,
-            k: self.k,
-            max_iterations: self.max_iterations,
-            budget,
-            max_points: self.max_points,
-            init: self.init,
-            refine: self.refine,
-            picking_distance: self.picking_mm / 1e3,
-            up: self.up,
-            stem_axis_depth: self.stem_axis_depth_mm / 1e3,
-            hidden_stem: self.hidden_stem,
-            up_prior: self.up_prior,
-            max_stem_tilt: self.max_stem_tilt_deg.to_radians(),
-            view_prior: self.view_prior_deg.to_radians(),
-            ..PoseParams::default()
-        }
-    }
-}
-
-/// `[budget]`: per-stage time budgets, milliseconds. A stage over its budget is counted as a
-/// deadline miss; the pose search stops at its budget (or at what is left of the frame's).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct BudgetConfig {
-    /// Detection of one frame.
-    pub detect_ms: f64,
-    /// Cloud extraction of one bud.
-    pub extract_ms: f64,
-    /// Pose of one bud (the search stops here and returns its best, marked truncated).
-    pub pose_ms: f64,
-    /// Capture to poses out, per frame.
-    pub total_ms: f64,
-}
-
-impl Default for BudgetConfig {
-    fn default() -> Self {
-        Self {
-            detect_ms: 60.0,
-            extract_ms: 10.0,
-            pose_ms: 20.0,
-            total_ms: 200.0,
-        }
+crate::section! {
+    /// Per-stage time budgets, ms. Over budget counts a deadline miss for that stage. Under
+    /// the live policy the pose search stops at pose_ms (or at what is left of total_ms) and
+    /// returns its best, truncated; lossless replays stop it at pose.max_iterations only, so
+    /// that their results are the same on any machine.
+    pub struct BudgetConfig("budget"): Copy {
+        /// Detection of one frame.
+        pub detect_ms: f64 = 60.0, in PositiveAtMost(MAX_BUDGET_MS);
+        /// Cloud extraction of one bud.
+        pub extract_ms: f64 = 10.0, in PositiveAtMost(MAX_BUDGET_MS);
+        /// Pose of one bud (the search stops here and returns its best, marked truncated).
+        pub pose_ms: f64 = crate::pose::config::DEFAULT_BUDGET_MS,
+            in PositiveAtMost(MAX_BUDGET_MS);
+        /// Capture to poses out, per frame.
+        pub total_ms: f64 = 200.0, in PositiveAtMost(MAX_BUDGET_MS);
     }
 }
 
@@ -365,29 +235,20 @@ pub enum Policy {
     Lossless,
 }
 
-/// `[pipeline]`: threads and queues.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PipelineConfig {
-    /// Policy of the live service (`teabud run`); `teabud replay` is lossless unless
-    /// `--realtime`.
-    pub policy: Policy,
-    /// Extraction + pose worker threads.
-    pub workers: usize,
-    /// Frames that may wait for the detector. Live, the detector takes the oldest of them,
-    /// so 1 lets the freshest frame win: on a loaded 2-core host it gave a lower frame
-    /// latency than 2 (p99 225-279 against 269-352 ms) at 6 % fewer frames processed.
-    /// Lossless, the replay takes as long with 1 as with 2.
-    pub queue: usize,
-}
-
-impl Default for PipelineConfig {
-    fn default() -> Self {
-        Self {
-            policy: Policy::Live,
-            workers: 2,
-            queue: 1,
-        }
+crate::section! {
+    /// Threads, queues and the drop policy.
+    pub struct PipelineConfig("pipeline"): Copy {
+        /// live: the freshest frame wins (frames waiting for a busy detector are dropped,
+        /// counted); lossless: every frame processed (backpressure). teabud run uses this;
+        /// teabud replay is lossless unless --realtime.
+        pub policy: Policy = Policy::Live;
+        /// Extraction + pose worker threads.
+        pub workers: usize = 2, in 1..=64;
+        /// Frames that may wait for the detector. Live, the detector takes the oldest of
+        /// them: 1 lets the freshest frame win (on a loaded 2-core host, frame latency p99
+        /// 225-279 ms against 269-352 ms with 2, at 6 % fewer frames processed). Lossless,
+        /// a replay takes as long with 1 as with 2.
+        pub queue: usize = 1, in 1..=64;
     }
 }
 
@@ -441,24 +302,18 @@ impl Transform {
     }
 }
 
-/// `[output]`: where `teabud run` sends poses, and their frame.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct OutputConfig {
-    /// Sinks of `teabud run`: `jsonl:-` (stdout), `jsonl:PATH`, `udp:HOST:PORT`.
-    pub sinks: Vec<String>,
-    /// Camera-to-robot-base transform (hand-eye calibration): when set, origins, rotations
-    /// and picking points are reported in the base frame, and world-up for the stem prior is
-    /// the base's +Z seen from the camera.
-    pub camera_to_base: Option<Transform>,
-}
-
-impl Default for OutputConfig {
-    fn default() -> Self {
-        Self {
-            sinks: vec!["jsonl:-".into()],
-            camera_to_base: None,
-        }
+crate::section! {
+    /// Where teabud run sends poses, and in which frame.
+    pub struct OutputConfig("output") {
+        /// Sinks of teabud run: "jsonl:-" (stdout), "jsonl:PATH", "udp:HOST:PORT" (one JSON
+        /// datagram per frame, for the arm controller). teabud replay takes --output instead.
+        pub sinks: Vec<String> = vec!["jsonl:-".into()];
+        /// Camera-to-robot-base transform (hand-eye calibration), p_base = R p_camera + t.
+        /// When set, poses and picking points are reported in the base frame, and world-up
+        /// for the stem prior is the base's +Z seen from the camera. Rows of R, then t in
+        /// metres, e.g. camera_to_base = { rotation = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0],
+        /// [0.0, 0.0, 1.0]], translation = [0.0, 0.0, 0.0] }
+        pub camera_to_base: Option<Transform> = None;
     }
 }
 
@@ -494,18 +349,36 @@ pub enum ConfigError {
 impl Config {
     /// Reads and validates a config file.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-            path: path.into(),
-            source,
-        })?;
-        Self::parse(&text).map_err(|e| match e {
+        Self::load_with(Some(path.as_ref()), &[])
+    }
+
+    /// Reads a config file (or none: the defaults), sets the command line's values over it,
+    /// and validates the result. Errors name the file, or `command line` for a flag's value.
+    pub fn load_with(path: Option<&Path>, overrides: &[Override]) -> Result<Self, ConfigError> {
+        let (text, place) = match path {
+            Some(p) => (
+                std::fs::read_to_string(p).map_err(|source| ConfigError::Io {
+                    path: p.into(),
+                    source,
+                })?,
+                p.to_path_buf(),
+            ),
+            None => (String::new(), PathBuf::new()),
+        };
+        let place = if overrides.is_empty() {
+            place
+        } else if place.as_os_str().is_empty() {
+            PathBuf::from("command line")
+        } else {
+            PathBuf::from(format!("{} with the command line", place.display()))
+        };
+        Self::parse_with(&text, overrides).map_err(|e| match e {
             ConfigError::Parse { message, .. } => ConfigError::Parse {
-                path: path.into(),
+                path: place,
                 message,
             },
             ConfigError::Invalid { message, .. } => ConfigError::Invalid {
-                path: path.into(),
+                path: place,
                 message,
             },
             other => other,
@@ -514,10 +387,40 @@ impl Config {
 
     /// Parses and validates config text (errors carry an empty path).
     pub fn parse(text: &str) -> Result<Self, ConfigError> {
-        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        Self::parse_with(text, &[])
+    }
+
+    /// Parses config text, sets `overrides` over it, validates (errors carry an empty path).
+    pub fn parse_with(text: &str, overrides: &[Override]) -> Result<Self, ConfigError> {
+        let parse_error = |message: String| ConfigError::Parse {
             path: PathBuf::new(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+            message,
+        };
+        let mut table: toml::Table =
+            toml::from_str(text).map_err(|e| parse_error(e.to_string().trim_end().to_string()))?;
+        for o in overrides {
+            let section = table
+                .entry(o.section)
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+            match section {
+                toml::Value::Table(t) => {
+                    t.insert(o.key.to_string(), o.value.clone());
+                }
+                _ => {
+                    return Err(parse_error(format!(
+                        "`{}` is not a table, cannot set {}.{}",
+                        o.section, o.section, o.key
+                    )));
+                }
+            }
+        }
+        let config: Config = if overrides.is_empty() {
+            // From the text, so that the parser's message carries the line and the key.
+            toml::from_str(text)
+        } else {
+            Config::deserialize(toml::Value::Table(table))
+        }
+        .map_err(|e| parse_error(e.to_string().trim_end().to_string()))?;
         config.validate().map_err(|message| ConfigError::Invalid {
             path: PathBuf::new(),
             message,
@@ -527,53 +430,25 @@ impl Config {
 
     /// Checks every section; the message names each bad field.
     pub fn validate(&self) -> Result<(), String> {
-        let mut bad = Vec::new();
-        if let Err(e) = self.extract.validate() {
-            bad.push(e.to_string());
-        }
-        let d = &self.detect;
-        if !(0.0..=1.0).contains(&d.confidence) {
-            bad.push(format!(
-                "detect.confidence = {} (must be 0..=1)",
-                d.confidence
-            ));
-        }
-        if !(0.0..=1.0).contains(&d.iou) {
-            bad.push(format!("detect.iou = {} (must be 0..=1)", d.iou));
-        }
-        if !(1..=crate::detect::decode::MAX_DETECTIONS).contains(&d.max_detections) {
-            bad.push(format!(
-                "detect.max_detections = {} (must be 1..={})",
-                d.max_detections,
-                crate::detect::decode::MAX_DETECTIONS
-            ));
-        }
-        if let Err(e) = self.pose.params(std::time::Duration::ZERO).validate() {
-            bad.push(e.to_string());
-        }
-        if let Err(e) = self.verify.validate() {
-            bad.push(e.to_string());
-        }
-        let b = &self.budget;
-        for (name, v) in [
-            ("detect_ms", b.detect_ms),
-            ("extract_ms", b.extract_ms),
-            ("pose_ms", b.pose_ms),
-            ("total_ms", b.total_ms),
+        let mut bad = ParamErrors::default();
+        self.detect.check_ranges(&mut bad);
+        for r in [
+            self.extract.validate(),
+            self.pose.params(std::time::Duration::ZERO).validate(),
+            self.verify.validate(),
         ] {
-            if !(v.is_finite() && v > 0.0 && v <= MAX_BUDGET_MS) {
-                bad.push(format!(
-                    "budget.{name} = {v} (must be a positive number of ms, at most {MAX_BUDGET_MS})"
-                ));
-            }
+            bad.0.extend(r.err().map(|e| e.0).unwrap_or_default());
         }
-        let p = &self.pipeline;
-        if !(1..=64).contains(&p.workers) {
-            bad.push(format!("pipeline.workers = {} (must be 1..=64)", p.workers));
-        }
-        if !(1..=64).contains(&p.queue) {
-            bad.push(format!("pipeline.queue = {} (must be 1..=64)", p.queue));
-        }
+        self.budget.check_ranges(&mut bad);
+        self.pipeline.check_ranges(&mut bad);
+        bad.0.extend(
+            self.camera
+                .validate()
+                .err()
+                .map(|e| e.0)
+                .unwrap_or_default(),
+        );
+        let mut bad: Vec<String> = bad.0.iter().map(|e| e.to_string()).collect();
         for (i, spec) in self.output.sinks.iter().enumerate() {
             if let Err(e) = spec.parse::<crate::sink::OutputSpec>() {
                 bad.push(format!("output.sinks[{i}]: {e}"));
@@ -582,9 +457,6 @@ impl Config {
         if let Some(t) = &self.output.camera_to_base
             && let Err(e) = t.validate("output.camera_to_base")
         {
-            bad.push(e);
-        }
-        if let Err(e) = self.camera.validate() {
             bad.push(e);
         }
         if bad.is_empty() {
@@ -623,20 +495,81 @@ mod tests {
         assert_eq!(c.extract.radius_m, ExtractParams::default().radius_m);
     }
 
+    /// `deploy/teabud.toml` is the generated default, and it parses to the default; to
+    /// refresh it after changing a declaration: `teabud config --print-default >
+    /// deploy/teabud.toml`.
     #[test]
-    fn shipped_default_file_is_the_default() {
-        assert_eq!(Config::parse(DEFAULT_TOML).unwrap(), Config::default());
-        // Every section and field of the default appears in the shipped file, commented.
-        let full = toml::to_string(&Config::default()).unwrap();
-        for line in full.lines().filter(|l| l.contains(" = ")) {
-            let key = line.split(" = ").next().unwrap();
-            assert!(
-                DEFAULT_TOML
-                    .lines()
-                    .any(|l| l.trim_start_matches("# ").starts_with(&format!("{key} ="))),
-                "deploy/teabud.toml lacks `{key}`"
-            );
+    fn shipped_default_file_is_the_generated_default() {
+        let generated = default_toml();
+        assert_eq!(Config::parse(&generated).unwrap(), Config::default());
+        assert!(
+            include_str!("../deploy/teabud.toml") == generated,
+            "deploy/teabud.toml differs from the declarations: \
+             teabud config --print-default > deploy/teabud.toml"
+        );
+        // Every declared field appears, with its doc, under its section.
+        for section in sections() {
+            let start = generated.find(&format!("\n[{}]\n", section.name)).unwrap();
+            for field in section.fields {
+                assert!(
+                    generated[start..].contains(&format!("\n{} = ", field.key))
+                        || generated[start..].contains(&format!("# {} is unset", field.key)),
+                    "{}.{}",
+                    section.name,
+                    field.key
+                );
+                assert!(
+                    !field.doc.is_empty(),
+                    "{}.{} has no doc",
+                    section.name,
+                    field.key
+                );
+            }
         }
+    }
+
+    /// A flag's value sets its field as the file's line would.
+    #[test]
+    fn overrides_set_fields_as_the_file_does() {
+        let pose = sections()[2];
+        let field = |s: &SectionInfo, key: &str| *s.fields.iter().find(|f| f.key == key).unwrap();
+        let k = field(&pose, "k");
+        let up = field(&pose, "up");
+        let init = field(&pose, "init");
+        let overrides = [
+            Override {
+                section: "pose",
+                key: "k",
+                value: (k.parse)("5").unwrap(),
+            },
+            Override {
+                section: "pose",
+                key: "up",
+                value: (up.parse)("0,0,-1").unwrap(),
+            },
+            Override {
+                section: "pose",
+                key: "init",
+                value: (init.parse)("paper-axis").unwrap(),
+            },
+        ];
+        let by_flags = Config::parse_with("[pose]\nk = 7\n", &overrides).unwrap();
+        let by_file =
+            Config::parse("[pose]\nk = 5\nup = [0, 0, -1]\ninit = \"paper-axis\"\n").unwrap();
+        assert_eq!(by_flags, by_file);
+        assert!((k.parse)("five").unwrap_err().contains("five"));
+        assert!((init.parse)("sideways").is_err());
+        let e = Config::parse_with(
+            "",
+            &[Override {
+                section: "pipeline",
+                key: "workers",
+                value: toml::Value::Integer(0),
+            }],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("pipeline.workers"), "{e}");
     }
 
     /// Every validator reports every bad field of its section, not the first only.

@@ -556,6 +556,125 @@ fn config_print_default_is_a_valid_config_and_check_names_bad_keys() {
     );
 }
 
+/// The three faces of the parameters agree: `config --print-default` is the shipped
+/// `deploy/teabud.toml`; every `key = value` of it has its flag `--SECTION-KEY` on the
+/// service's commands (and no flag lacks its key); and each flag, given the file's default,
+/// yields the default configuration, while a value given by flag equals the same value given
+/// in the file.
+#[test]
+fn default_toml_print_default_and_flags_agree() {
+    let printed = teabud(&["config", "--print-default"]);
+    assert!(printed.status.success());
+    let printed = String::from_utf8(printed.stdout).unwrap();
+    let shipped =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/teabud.toml"))
+            .unwrap();
+    assert_eq!(
+        printed, shipped,
+        "deploy/teabud.toml is not `config --print-default`"
+    );
+    // Every `key = value` line, as a flag with the file's value.
+    let (mut section, mut flags) = (String::new(), Vec::new());
+    for line in printed.lines() {
+        if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            section = name.to_string();
+        } else if let Some((key, value)) = line.split_once(" = ")
+            && !line.starts_with('#')
+        {
+            flags.push((
+                format!("--{section}-{}", key.replace('_', "-")),
+                Some(value.to_string()),
+            ));
+        } else if let Some(key) = line
+            .strip_prefix("# ")
+            .and_then(|l| l.strip_suffix(" is unset by default."))
+        {
+            flags.push((format!("--{section}-{}", key.replace('_', "-")), None));
+        }
+    }
+    assert!(flags.len() > 60, "{} fields", flags.len());
+    let help = teabud(&["replay", "--help"]);
+    let help = String::from_utf8(help.stdout).unwrap();
+    let sections: Vec<&str> = printed
+        .lines()
+        .filter_map(|l| l.strip_prefix('[').and_then(|l| l.strip_suffix(']')))
+        .collect();
+    for word in help.split_whitespace() {
+        let Some(flag) = word.strip_prefix("--") else {
+            continue;
+        };
+        if sections.iter().any(|s| flag.starts_with(&format!("{s}-"))) {
+            assert!(
+                flags.iter().any(|(f, _)| f == word),
+                "{word} is a flag but not a key of the default file"
+            );
+        }
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let empty = dir.path().join("empty.toml");
+    std::fs::write(&empty, "").unwrap();
+    let check = |extra: &[String]| {
+        let mut args = vec![
+            "config".to_string(),
+            "--check".into(),
+            empty.display().to_string(),
+        ];
+        args.extend(extra.iter().cloned());
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = teabud(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8(o.stdout).unwrap()
+    };
+    let default = check(&[]);
+    let every: Vec<String> = flags
+        .iter()
+        .filter_map(|(f, v)| Some([f.clone(), v.clone()?]))
+        .flatten()
+        .collect();
+    assert_eq!(
+        check(&every),
+        default,
+        "a flag given its default changed the config"
+    );
+    // A value by flag is the value in the file.
+    let by_file = dir.path().join("set.toml");
+    std::fs::write(
+        &by_file,
+        "[pose]\nk = 5\ninit = \"paper\"\n[extract]\nvoxel_cell = [0.003, 0.003, 0.001]\n\
+         [pipeline]\nworkers = 1\n[detect]\nmodel = \"m.onnx\"\n",
+    )
+    .unwrap();
+    let o = teabud(&["config", "--check", by_file.to_str().unwrap()]);
+    let file_view = String::from_utf8(o.stdout).unwrap();
+    let flag_view = check(
+        &[
+            "--pose-k",
+            "5",
+            "--pose-init",
+            "paper",
+            "--extract-voxel-cell",
+            "0.003,0.003,0.001",
+            "--workers",
+            "1",
+            "--model",
+            "m.onnx",
+        ]
+        .map(String::from),
+    );
+    assert_eq!(flag_view, file_view);
+    assert_ne!(flag_view, default);
+    // A bad value is named by its flag.
+    let o = teabud(&[
+        "config",
+        "--check",
+        empty.to_str().unwrap(),
+        "--pose-k",
+        "many",
+    ]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--pose-k"));
+}
+
 /// `teabud eval-replay samples/field --detector truth --json` with `extra` options.
 fn eval_sample_with_true_boxes(extra: &[&str]) -> serde_json::Value {
     let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/field");

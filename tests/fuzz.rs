@@ -153,7 +153,7 @@ fn ply_parser() {
 fn config_parser() {
     let dir = tempfile::tempdir().unwrap();
     let seed = dir.path().join("teabud.toml");
-    std::fs::write(&seed, teabud::config::DEFAULT_TOML).unwrap();
+    std::fs::write(&seed, teabud::config::default_toml()).unwrap();
     fuzz("config", &[seed], |b| {
         let _ = teabud::config::Config::parse(&String::from_utf8_lossy(b));
     });

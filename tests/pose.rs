@@ -304,10 +304,12 @@ fn denoised_poses_follow_a_translation() {
         ..CloudSynthParams::default()
     };
     let always = PoseParams {
-        denoise: Some(teabud::pose::Denoise {
-            threshold: 0.0,
-            ..Default::default()
-        }),
+        denoise: PoseParams::default()
+            .denoise
+            .map(|d| teabud::pose::Denoise {
+                threshold: 0.0,
+                ..d
+            }),
         ..unbounded()
     };
     let mut e = PoseEstimator::new();

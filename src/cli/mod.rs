@@ -17,6 +17,7 @@ mod eval_extract;
 mod eval_pose;
 mod eval_scene;
 mod eval_verify;
+mod flags;
 mod frames_cmd;
 mod loss_cmd;
 mod pose_cmd;
@@ -30,9 +31,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
-use teabud::pose::init::Init;
-use teabud::pose::refine::Refine;
-use teabud::pose::{Denoise, Method, PoseParams};
+use teabud::pose::{Method, PoseParams};
 
 #[derive(Parser)]
 #[command(
@@ -89,126 +88,57 @@ enum Command {
     Synth(synth::SynthCmd),
 }
 
-/// Pose parameters shared by `pose` and `eval-pose`.
+/// Pose parameters shared by `pose` and `eval-pose`: the `[pose]` fields by their own names,
+/// and what a cloud on its own needs besides (its voxel grid, viewpoint and up, a budget).
 #[derive(Args, Debug, Clone)]
 pub struct PoseArgs {
-    /// Graph size n (vertices v0..vn): 3 for BL1, 4 for BL2.
-    #[arg(long, default_value_t = 3)]
-    n: usize,
-    /// Spare arms of the last start hypothesis (tried when no other has a confidently
-    /// supported stem): the stem is chosen among all arms, the spares dropped. 0: not tried.
-    #[arg(long = "spare-arms", default_value_t = PoseParams::default().spare_arms)]
-    spare_arms: usize,
-    /// Drop the points farther than this from the fitted graph and fit again, mm (0: off).
-    #[arg(long = "trim-mm", default_value_t = PoseParams::default().trim * 1e3)]
-    trim_mm: f64,
-    /// Neighbours tried per query vertex.
-    #[arg(long, default_value_t = PoseParams::default().k)]
-    k: usize,
-    /// Iteration limit T (loss evaluations over all starts).
-    #[arg(long = "max-iterations", default_value_t = PoseParams::default().max_iterations)]
-    max_iterations: usize,
-    /// Time budget of the estimate, milliseconds: at it the best pose so far is returned,
-    /// marked truncated.
-    #[arg(long = "budget-ms", default_value_t = PoseParams::default().budget.as_secs_f64() * 1e3)]
-    budget_ms: f64,
-    /// Most points handed to the search (the grid grows until the cloud fits).
-    #[arg(long = "max-points", default_value_t = PoseParams::default().max_points)]
-    max_points: usize,
+    #[command(flatten)]
+    set: flags::PoseFlags,
+    /// Time budget of each estimate, milliseconds: at it the best pose so far is returned,
+    /// marked truncated. Left out, the iteration limit alone stops the search (as in a
+    /// lossless replay), so the result is the same on any machine.
+    #[arg(long = "budget-ms")]
+    budget_ms: Option<f64>,
     /// Voxel cell "X,Y,Z" in metres.
     #[arg(long, default_value = "0.002,0.002,0.001", value_parser = parse_vec3)]
     voxel: [f32; 3],
-    /// Start(s) of the search: `hypotheses` (default: up to four starts, the best-supported
-    /// stem wins), `geodesic`, `tips`, `axis`, `multi`, or the paper's under its two
-    /// readings: `paper` (equal spacing in point order), `paper-axis` (along the main axis).
-    #[arg(long, value_enum, default_value_t = Init::Hypotheses)]
-    init: Init,
-    /// Refinement after the search: `junction` (default), `stem`, `stemaxis`, or `off`, the
-    /// paper's frame.
-    #[arg(long, value_enum, default_value_t = Refine::Junction)]
-    refine: Refine,
-    /// Picking point distance below the origin along the stem, millimetres.
-    #[arg(long = "picking-mm", default_value_t = 5.0)]
-    picking_mm: f64,
     /// World-up in the camera frame "x,y,z" (prior for telling the stem from the bud);
     /// "0,0,0" for none. Given, it counts as measured (`--up-prior` leans towards it); left
-    /// out, image-up "0,-1,0" is a guess and Z is not leant.
+    /// out, `[pose] up` (image-up) is a guess and Z is not leant.
     #[arg(long, value_parser = parse_vec3)]
     up: Option<[f32; 3]>,
-    /// Depth denoising (a median along the rays, radius in mm) of clouds noisier than
-    /// `--denoise-threshold-mm`; 0 turns it off.
-    #[arg(long = "denoise-mm", default_value_t = 1.5)]
-    denoise_mm: f32,
-    /// Denoise only clouds whose estimated depth noise exceeds this (mm); 0: every cloud.
-    #[arg(long = "denoise-threshold-mm", default_value_t = 1.5)]
-    denoise_threshold_mm: f32,
-    /// Depth of the stem's axis behind its visible surface, mm: the refined origin is moved
-    /// this far away from the camera (0: keep it on the surface line).
-    #[arg(long = "stem-axis-depth-mm", default_value_t = 1.1)]
-    stem_axis_depth_mm: f64,
     /// Camera centre "x,y,z" in the cloud's frame (metres): the origin for camera-frame
     /// clouds; the refinement discounts depth noise along the rays from it.
     #[arg(long, default_value = "0,0,0", value_parser = parse_vec3)]
     viewpoint: [f32; 3],
-    /// Leave a cloud that shows no stem to the search's guess (by default its pose comes from
-    /// the bud and the leaf, `stem_hidden`).
-    #[arg(long = "no-hidden-stem")]
-    no_hidden_stem: bool,
-    /// Lean the reported Z this share of the way towards a measured up (`--up` given, or the
-    /// truth's; 0: not at all), a hidden stem's pose (from the bud and the leaf) too.
-    #[arg(long = "up-prior", default_value_t = PoseParams::default().up_prior)]
-    up_prior: f64,
-    /// A stem found more than this many degrees from a measured up (`--up` given, or the
-    /// truth's) is taken for a leaf or another object: the pose comes from the bud and the
-    /// leaf (`stem_hidden`); 180: off.
-    #[arg(long = "max-stem-tilt-deg", default_value_t = teabud::pose::MAX_STEM_TILT_DEG)]
-    max_stem_tilt_deg: f64,
-    /// The spread of a shoot's tilt from a measured up in the plane through the camera and
-    /// its stem, degrees: a stem whose slope in depth its points leave unmeasured is leant
-    /// towards up in that plane (0: off).
-    #[arg(long = "view-prior-deg", default_value_t = teabud::pose::VIEW_PRIOR_DEG)]
-    view_prior_deg: f64,
 }
+
+/// The search's budget when none is given: long enough that only the iteration limit stops
+/// it.
+const UNTIMED: Duration = Duration::from_secs(3600);
 
 impl PoseArgs {
     fn params(&self, method: Method) -> anyhow::Result<PoseParams> {
         let max = teabud::config::MAX_BUDGET_MS;
-        if !(self.budget_ms.is_finite() && (0.0..=max).contains(&self.budget_ms)) {
-            anyhow::bail!(
-                "--budget-ms {} must be a number of ms in 0..={max}",
-                self.budget_ms
-            );
-        }
-        let denoise = (self.denoise_mm != 0.0).then(|| Denoise {
-            radius: self.denoise_mm / 1e3,
-            threshold: self.denoise_threshold_mm / 1e3,
-            ..Denoise::default()
-        });
-        let p = PoseParams {
-            method,
-            denoise,
-            n: self.n,
-            spare_arms: self.spare_arms,
-            trim: self.trim_mm / 1e3,
-            k: self.k,
-            max_iterations: self.max_iterations,
-            budget: Duration::from_secs_f64(self.budget_ms / 1e3),
-            voxel_cell: self.voxel,
-            max_points: self.max_points,
-            init: self.init,
-            refine: self.refine,
-            picking_distance: self.picking_mm / 1e3,
-            up: self
-                .up
-                .map_or(PoseParams::default().up, |u| u.map(|c| c as f64)),
-            up_measured: self.up.is_some(),
-            viewpoint: self.viewpoint.map(|c| c as f64),
-            stem_axis_depth: self.stem_axis_depth_mm / 1e3,
-            hidden_stem: !self.no_hidden_stem,
-            up_prior: self.up_prior,
-            max_stem_tilt: self.max_stem_tilt_deg.to_radians(),
-            view_prior: self.view_prior_deg.to_radians(),
+        let budget = match self.budget_ms {
+            None => UNTIMED,
+            Some(ms) if ms.is_finite() && (0.0..=max).contains(&ms) => {
+                Duration::from_secs_f64(ms / 1e3)
+            }
+            Some(ms) => anyhow::bail!("--budget-ms {ms} must be a number of ms in 0..={max}"),
         };
+        let config = teabud::config::Config::parse_with("", &self.set.0)
+            .map_err(|e| anyhow::anyhow!("{}", e.to_string().trim_start_matches(": ")))?;
+        let mut p = PoseParams {
+            method,
+            voxel_cell: self.voxel,
+            viewpoint: self.viewpoint.map(|c| c as f64),
+            ..config.pose.params(budget)
+        };
+        if let Some(up) = self.up {
+            p.up = up.map(|c| c as f64);
+            p.up_measured = true;
+        }
         p.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
         Ok(p)
     }

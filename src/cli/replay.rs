@@ -8,7 +8,7 @@ use std::sync::{Arc, Mutex};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
 use teabud::cloud::ply::{self, WriteFormat};
-use teabud::config::{Config, DEFAULT_TOML, Policy};
+use teabud::config::{Config, Policy};
 use teabud::detect::{Detector, Model};
 use teabud::eval::{GroundTruth, GtCloud, MatchedBud, SceneTruth, TruthDetect, score_replay};
 use teabud::pipeline::stats::{RunSummary, Stat};
@@ -20,10 +20,12 @@ use teabud::sink::progress::Progress;
 use teabud::sink::{FrameOutput, OutputSpec, Sink, SinkError};
 use teabud::source::repeat::Repeat;
 
+use super::flags::ConfigFlags;
+
 /// Which detector a replay uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum DetectorKind {
-    /// The ONNX model of the config (`detect.model`, or `--model`).
+    /// The ONNX model of the config (`detect.model`, or `--detect-model`).
     Model,
     /// The recording's true boxes (its `gt.json`): measures the stages after detection.
     Truth,
@@ -37,9 +39,6 @@ pub struct ReplayArgs {
     /// Config file (TOML); defaults apply to everything it leaves out.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// ONNX model, overriding `detect.model`.
-    #[arg(long)]
-    model: Option<PathBuf>,
     /// Detector.
     #[arg(long, value_enum, default_value_t = DetectorKind::Model)]
     detector: DetectorKind,
@@ -49,9 +48,9 @@ pub struct ReplayArgs {
     /// Stop after this many frames.
     #[arg(long = "max-frames")]
     max_frames: Option<u64>,
-    /// Extraction + pose workers, overriding `pipeline.workers`.
-    #[arg(long)]
-    workers: Option<usize>,
+    /// Any config field, over the file's value.
+    #[command(flatten)]
+    set: ConfigFlags,
 }
 
 #[derive(Args)]
@@ -88,6 +87,9 @@ pub struct RunCmd {
     /// Config file (TOML): `[source]` picks the camera (`[camera]`) or a recording.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Any config field, over the file's value.
+    #[command(flatten)]
+    set: ConfigFlags,
 }
 
 #[derive(Args)]
@@ -117,16 +119,17 @@ pub struct ConfigCmd {
     /// Print the default configuration, every field documented.
     #[arg(long = "print-default")]
     print_default: bool,
-    /// Check a config file and print it with every default filled in.
+    /// Check a config file (with the flags below over it) and print the configuration in
+    /// effect, every default filled in.
     #[arg(long)]
     check: Option<PathBuf>,
+    /// Any config field, over the checked file's value.
+    #[command(flatten)]
+    set: ConfigFlags,
 }
 
-fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
-    match path {
-        Some(p) => Ok(Config::load(p)?),
-        None => Ok(Config::default()),
-    }
+fn load_config(path: Option<&Path>, set: &ConfigFlags) -> anyhow::Result<Config> {
+    Ok(Config::load_with(path, &set.0)?)
 }
 
 /// Stop flag set by SIGINT/SIGTERM; a second signal exits at once.
@@ -142,13 +145,7 @@ fn stop_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
 
 impl ReplayArgs {
     fn setup(&self) -> anyhow::Result<(Config, Box<dyn Detect>, Option<SceneTruth>)> {
-        let mut config = load_config(self.config.as_deref())?;
-        if let Some(m) = &self.model {
-            config.detect.model = m.clone();
-        }
-        if let Some(w) = self.workers {
-            config.pipeline.workers = w;
-        }
+        let config = load_config(self.config.as_deref(), &self.set)?;
         config.validate().map_err(anyhow::Error::msg)?;
         let gt = self.recording.join("gt.json");
         let truth = if gt.is_file() {
@@ -235,7 +232,7 @@ impl ReplayCmd {
 
 impl RunCmd {
     pub fn run(self) -> anyhow::Result<ExitCode> {
-        let config = load_config(self.config.as_deref())?;
+        let config = load_config(self.config.as_deref(), &self.set)?;
         let detect = model_detect(&config)?;
         let mut sinks: Vec<Box<dyn Sink>> = Vec::new();
         for o in &config.output.sinks {
@@ -474,11 +471,11 @@ fn save_matched(
 impl ConfigCmd {
     pub fn run(self) -> anyhow::Result<ExitCode> {
         if let Some(p) = &self.check {
-            let c = Config::load(p)?;
+            let c = Config::load_with(Some(p), &self.set.0)?;
             print!("{}", toml::to_string(&c)?);
             eprintln!("{}: valid", p.display());
         } else if self.print_default {
-            print!("{DEFAULT_TOML}");
+            print!("{}", teabud::config::default_toml());
         } else {
             anyhow::bail!("nothing to do: --print-default or --check FILE");
         }

@@ -49,96 +49,75 @@
 //! stops the frame. Buffers live in the [`Extractor`] and are reused across boxes and frames.
 
 use nalgebra::{Matrix3, Vector3};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use super::camera::Intrinsics;
 use super::dbscan::{Dbscan, NOISE};
 use super::radius::RadiusFilter;
 use super::voxel::{PAPER_CAP, PAPER_CELL, VoxelFilter, VoxelOutcome};
 use super::{Point, dist2};
-use crate::params::ParamErrors;
+use crate::params::{NonNegative, ParamErrors, Positive, Section};
 
 /// Distance at which the radius filter's and DBSCAN's radii are given, metres.
 pub const REFERENCE_DEPTH_M: f32 = 0.35;
 
-/// Parameters of the chain (the `[extract]` section of the config).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ExtractParams {
-    /// Box growth on each side as a share of its width/height (negative shrinks).
-    pub box_margin: f32,
-    /// Nearest depth kept, metres.
-    pub min_depth_m: f32,
-    /// Farthest depth kept, metres.
-    pub max_depth_m: f32,
-    /// Depth window that makes a depth "dense", metres.
-    pub dense_window_m: f32,
-    /// Share of the box's valid pixels that must fall in the window.
-    pub dense_fraction: f32,
-    /// Fewest pixels that must fall in the window.
-    pub dense_min_pixels: usize,
-    /// Background surface removal: depth tolerance of the surface fitted to the box's outer
-    /// ring at 0.35 m (grows with the square of depth, as depth noise does), metres; points
-    /// less than 1.5 tolerances in front of the surface, or behind it, are dropped. 0 turns
-    /// the step off.
-    pub background_tolerance_m: f32,
-    /// Occluder skip (step 2b): when the nearest dense depth of the box's central half lies
-    /// more than this behind the whole box's, the front surface is taken for an occluder
-    /// across the box's edge and the central one is used, metres. 0 turns the step off.
-    pub occluder_gap_m: f32,
-    /// Kept in front of the nearest dense depth, metres.
-    pub front_m: f32,
-    /// Kept behind the nearest dense depth, metres.
-    pub behind_m: f32,
-    /// Radius of the outlier filter at 0.35 m, metres.
-    pub radius_m: f32,
-    /// Open3D's `nb_points`: neighbours (beyond the point itself) needed to stay.
-    pub radius_min_points: usize,
-    /// DBSCAN neighbourhood at 0.35 m, metres.
-    pub dbscan_eps_m: f32,
-    /// DBSCAN `min_points` (the point itself included).
-    pub dbscan_min_points: usize,
-    /// Grow the radius and eps in proportion to depth beyond 0.35 m.
-    pub scale_with_depth: bool,
-    /// Voxel cell, metres (x, y, z).
-    pub voxel_cell: [f32; 3],
-    /// Most points handed to the pose stage.
-    pub max_points: usize,
-    /// Fewest points a usable bud cloud has after the voxel filter.
-    pub min_points: usize,
-    /// Give back the points the background step dropped that are coloured like the bud's
-    /// cluster rather than like the background and join the cluster (step 5a: the stem's
-    /// base, where it meets the foliage). Needs the colour image; off without one.
-    pub colour_rescue: bool,
-    /// Join the bud's stem when DBSCAN split it off (step 5b): a thin upright cluster near
-    /// the chosen one, reaching below it. Needs the frame's up; off without one.
-    pub stem_join: bool,
-}
-
-impl Default for ExtractParams {
-    fn default() -> Self {
-        Self {
-            box_margin: 0.05,
-            min_depth_m: 0.1,
-            max_depth_m: 1.5,
-            dense_window_m: 0.005,
-            dense_fraction: 0.03,
-            dense_min_pixels: 10,
-            background_tolerance_m: 0.003,
-            occluder_gap_m: 0.02,
-            front_m: 0.01,
-            behind_m: 0.05,
-            radius_m: 0.004,
-            radius_min_points: 3,
-            dbscan_eps_m: 0.006,
-            dbscan_min_points: 6,
-            scale_with_depth: true,
-            voxel_cell: PAPER_CELL,
-            max_points: PAPER_CAP,
-            min_points: 30,
-            colour_rescue: true,
-            stem_join: true,
-        }
+crate::section! {
+    /// Cloud extraction: from a detection box and the depth frame to the bud's cloud
+    /// (passthrough, radius filter, DBSCAN, the bud's cluster, voxel filter; docs/extract.md).
+    pub struct ExtractParams("extract"): Copy {
+        /// Box growth on each side, share of its width/height (negative shrinks).
+        pub box_margin: f32 = 0.05, in -0.49..=10.0;
+        /// Nearest depth kept, metres.
+        pub min_depth_m: f32 = 0.1, in Positive;
+        /// Farthest depth kept, metres (beyond min_depth_m).
+        pub max_depth_m: f32 = 1.5, in Positive;
+        /// The box's "nearest dense depth" is the nearest depth window of this size holding at
+        /// least dense_fraction of the box's valid pixels and at least dense_min_pixels,
+        /// metres: isolated flying pixels in front of the bud cannot set it.
+        pub dense_window_m: f32 = 0.005, in Positive;
+        /// Share of the box's valid pixels that must fall in the dense window.
+        pub dense_fraction: f32 = 0.03, in 0.0..=1.0;
+        /// Fewest pixels that must fall in the dense window.
+        pub dense_min_pixels: usize = 10;
+        /// Background surface removal: depth tolerance of the surface fitted to the box's
+        /// outer ring at 0.35 m (grows with the square of depth, as depth noise does), metres;
+        /// points less than 1.5 tolerances in front of the surface, or behind it, are dropped.
+        /// 0 turns the step off.
+        pub background_tolerance_m: f32 = 0.003, in NonNegative;
+        /// Occluder skip: when the nearest dense depth of the box's central half lies more
+        /// than this behind the whole box's, the box's front is an occluder across its edge
+        /// (a leaf in front of the bud) and the central depth sets the passthrough range,
+        /// metres; 0 turns the step off.
+        pub occluder_gap_m: f32 = 0.02, in NonNegative;
+        /// Passthrough: kept in front of the nearest dense depth, metres.
+        pub front_m: f32 = 0.01, in NonNegative;
+        /// Passthrough: kept behind the nearest dense depth, metres.
+        pub behind_m: f32 = 0.05, in NonNegative;
+        /// Radius of the outlier filter at 0.35 m (Open3D remove_radius_outlier's radius),
+        /// metres.
+        pub radius_m: f32 = 0.004, in Positive;
+        /// Open3D's nb_points: neighbours (beyond the point itself) a point needs to stay.
+        pub radius_min_points: usize = 3;
+        /// DBSCAN neighbourhood at 0.35 m (Open3D cluster_dbscan's eps), metres.
+        pub dbscan_eps_m: f32 = 0.006, in Positive;
+        /// DBSCAN min_points (the point itself included).
+        pub dbscan_min_points: usize = 6, in 1..=usize::MAX;
+        /// Grow radius_m and dbscan_eps_m in proportion to depth beyond 0.35 m.
+        pub scale_with_depth: bool = true;
+        /// Voxel filter cell (x, y, z), metres: the paper's 2 x 2 x 1 mm.
+        pub voxel_cell: [f32; 3] = PAPER_CELL, in Positive;
+        /// Most points handed to the pose stage: the voxel grid grows until the cloud fits.
+        pub max_points: usize = PAPER_CAP, in 4..=usize::MAX;
+        /// Fewest points a usable bud cloud has after the voxel filter.
+        pub min_points: usize = 30;
+        /// Give back the pixels the background step dropped that are coloured like the bud's
+        /// cluster, not like the background, and join the cluster (the stem's base by the
+        /// foliage). Needs the colour image; frames without one get the depth-only chain.
+        pub colour_rescue: bool = true;
+        /// Join the bud's stem when DBSCAN split it off: a thin upright cluster near the
+        /// chosen one reaching below it (the bud and leaf hide the stem's top from a camera
+        /// looking down). Uses `[pose] up`, or the frame's up where the source gives one.
+        pub stem_join: bool = true;
     }
 }
 
@@ -146,61 +125,16 @@ impl ExtractParams {
     /// Checks every value; the error names each bad one.
     pub fn validate(&self) -> Result<(), ParamErrors> {
         let mut bad = ParamErrors::default();
-        let mut err = |field, problem: String| bad.push("extract", field, problem);
-        let positive = [
-            ("min_depth_m", self.min_depth_m),
-            ("max_depth_m", self.max_depth_m),
-            ("dense_window_m", self.dense_window_m),
-            ("radius_m", self.radius_m),
-            ("dbscan_eps_m", self.dbscan_eps_m),
-            ("voxel_cell[0]", self.voxel_cell[0]),
-            ("voxel_cell[1]", self.voxel_cell[1]),
-            ("voxel_cell[2]", self.voxel_cell[2]),
-        ];
-        for (field, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                err(field, format!("must be a positive number, got {v}"));
-            }
-        }
-        for (field, v) in [
-            ("front_m", self.front_m),
-            ("behind_m", self.behind_m),
-            ("background_tolerance_m", self.background_tolerance_m),
-            ("occluder_gap_m", self.occluder_gap_m),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                err(field, format!("must be zero or positive, got {v}"));
-            }
-        }
+        self.check_ranges(&mut bad);
         if self.max_depth_m <= self.min_depth_m {
-            err(
+            bad.push(
+                "extract",
                 "max_depth_m",
                 format!(
                     "{} must exceed min_depth_m {}",
                     self.max_depth_m, self.min_depth_m
                 ),
             );
-        }
-        if !(self.box_margin.is_finite() && self.box_margin > -0.5) {
-            err(
-                "box_margin",
-                format!("must be a number above -0.5, got {}", self.box_margin),
-            );
-        }
-        if !(self.dense_fraction.is_finite() && (0.0..=1.0).contains(&self.dense_fraction)) {
-            err(
-                "dense_fraction",
-                format!("must be in 0..1, got {}", self.dense_fraction),
-            );
-        }
-        if self.max_points < 4 {
-            err(
-                "max_points",
-                format!("must be at least 4, got {}", self.max_points),
-            );
-        }
-        if self.dbscan_min_points == 0 {
-            err("dbscan_min_points", "must be at least 1".into());
         }
         bad.into_result()
     }

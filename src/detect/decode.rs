@@ -121,16 +121,9 @@ pub struct DecodeParams {
 }
 
 impl Default for DecodeParams {
-    /// The service's defaults: mirror on, with a confidence of 0.2 (ultralytics' own 0.25
-    /// for a single view). The mirror's fused scores at 0.2 gave the shipped detector the
-    /// precision of one view at 0.25, and more recall (`models/yolov5n-cbg-sim.md`).
+    /// The `[detect]` section's defaults.
     fn default() -> Self {
-        Self {
-            confidence: 0.2,
-            iou: 0.45,
-            max_detections: MAX_DETECTIONS,
-            mirror: true,
-        }
+        super::DetectConfig::default().decode()
     }
 }
 

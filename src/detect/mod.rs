@@ -3,6 +3,7 @@
 //! image; mirror test-time augmentation. The letterbox, the decoding and the fusion are
 //! pure.
 
+pub mod config;
 pub mod decode;
 pub mod letterbox;
 pub mod metrics;
@@ -10,6 +11,7 @@ pub mod model;
 pub mod stage;
 pub mod tta;
 
+pub use config::DetectConfig;
 pub use decode::{DecodeParams, Decoder, Detection, Detections, Layout, OutputShape};
 pub use letterbox::Letterbox;
 pub use model::{Model, ModelError};

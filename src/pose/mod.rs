@@ -6,6 +6,7 @@
 //! Pure: plain data in, plain data out. The only clock read is the deadline check of the
 //! anytime search.
 
+pub mod config;
 pub mod frame;
 pub mod init;
 pub mod loss;
@@ -18,11 +19,12 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Vector3;
 
+pub use config::PoseConfig;
 pub use frame::{Deviation, Pose};
 pub use loss::{LossParts, MAX_VERTICES, loss};
 pub use search::{SearchLimits, Searcher, Stop};
 
-use crate::cloud::{Point, VoxelFilter, VoxelOutcome, first_non_finite, voxel};
+use crate::cloud::{Point, VoxelFilter, VoxelOutcome, first_non_finite};
 use crate::params::ParamErrors;
 
 /// Which estimator to run.
@@ -49,17 +51,8 @@ pub struct Denoise {
     pub threshold: f32,
 }
 
-impl Default for Denoise {
-    /// Measured on the held-out synthetic clouds: at 2 mm noise it lifts the correct rate from
-    /// 73 to 87 %; at 1 mm few clouds cross the threshold.
-    fn default() -> Self {
-        Self {
-            radius: 0.0015,
-            gate: 0.01,
-            threshold: 0.0015,
-        }
-    }
-}
+/// The default of [`Denoise::gate`], metres.
+pub const DENOISE_GATE: f32 = 0.01;
 
 /// Parameters of [`PoseEstimator::estimate`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -148,36 +141,10 @@ pub struct PoseParams {
     pub viewpoint: [f64; 3],
 }
 
-/// The default of [`PoseParams::max_stem_tilt`], degrees.
-pub const MAX_STEM_TILT_DEG: f64 = 60.0;
-/// The default of [`PoseParams::view_prior`], degrees.
-pub const VIEW_PRIOR_DEG: f64 = 10.0;
-
 impl Default for PoseParams {
+    /// The `[pose]` section's defaults, with the live pose budget.
     fn default() -> Self {
-        Self {
-            method: Method::Opvsm,
-            denoise: Some(Denoise::default()),
-            n: 3,
-            spare_arms: 1,
-            trim: 0.011,
-            k: 8,
-            max_iterations: 20_000,
-            budget: Duration::from_millis(50),
-            voxel_cell: voxel::PAPER_CELL,
-            max_points: voxel::PAPER_CAP,
-            init: init::Init::Hypotheses,
-            refine: refine::Refine::Junction,
-            picking_distance: 0.005,
-            up: [0.0, -1.0, 0.0],
-            viewpoint: [0.0; 3],
-            stem_axis_depth: 0.0011,
-            hidden_stem: true,
-            up_prior: 0.2,
-            up_measured: false,
-            max_stem_tilt: MAX_STEM_TILT_DEG.to_radians(),
-            view_prior: VIEW_PRIOR_DEG.to_radians(),
-        }
+        PoseConfig::default().params(Duration::from_secs_f64(config::DEFAULT_BUDGET_MS / 1e3))
     }
 }
 

@@ -11,49 +11,39 @@
 //!
 //! Pure: the cloud, the graph and the detection in, the [`Verdict`] out.
 
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use super::loss::Edge;
 use crate::cloud::Point;
-use crate::params::ParamErrors;
+use crate::params::{ParamErrors, Positive, Section};
 
-/// Thresholds of [`verify`]: a pose whose evidence falls outside any is rejected, with the
-/// reason; `[verify]` in the config.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct VerifyParams {
-    /// Check the detections at all; off: every pose is a target, its confidence the score.
-    pub enabled: bool,
-    /// Largest side of the box at the cloud's depth, mm: a BL1 shoot spans at most about
-    /// 70 mm (stem, then the longer of bud and leaf); larger is a mature leaf or a patch of
-    /// canopy.
-    pub max_box_mm: f64,
-    /// Smallest longer side of the box at the cloud's depth, mm: a bud alone is 15 mm long.
-    pub min_box_mm: f64,
-    /// Longest extent of the cloud along its main axis, mm.
-    pub max_extent_mm: f64,
-    /// Median distance of the cloud's points from the fitted graph's edges, mm: a shoot's
-    /// points lie on its thin stem and bud and on a leaf 10-20 mm wide; a mature leaf's or a
-    /// canopy patch's spread far wider. The median, so that a piece of a neighbour in the
-    /// cut does not count against a shoot.
-    pub max_residual_mm: f64,
-    /// Fewest points of the cloud handed to the search.
-    pub min_points: usize,
-    /// Poses below this confidence are rejected too (0: only the geometric checks).
-    pub min_confidence: f64,
-}
-
-impl Default for VerifyParams {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            max_box_mm: 80.0,
-            min_box_mm: 8.0,
-            max_extent_mm: 80.0,
-            max_residual_mm: 7.0,
-            min_points: 20,
-            min_confidence: 0.0,
-        }
+crate::section! {
+    /// Which fitted poses are picking targets. A detection whose cloud is not shaped like a
+    /// BL1 shoot (a mature leaf, a patch of canopy, the ground) keeps no pose: its record
+    /// says `rejected` and why (docs/output.md).
+    pub struct VerifyParams("verify"): Copy {
+        /// Check the detections at all; false: every pose is a target, its confidence the
+        /// detector's score.
+        pub enabled: bool = true;
+        /// Largest side of the box at the cloud's mean depth, mm: a BL1 shoot spans at most
+        /// about 70 mm (stem, then the longer of bud and leaf); larger is a mature leaf or a
+        /// patch of canopy.
+        pub max_box_mm: f64 = 80.0, in Positive;
+        /// Smallest longer side of the box at the cloud's mean depth, mm (below max_box_mm):
+        /// a bud alone is 15 mm long.
+        pub min_box_mm: f64 = 8.0, in Positive;
+        /// Longest extent of the cloud along its main axis, mm.
+        pub max_extent_mm: f64 = 80.0, in Positive;
+        /// Median distance of the cloud's points from the fitted graph's edges, mm: a shoot's
+        /// points lie on its thin stem and bud and on a leaf 10-20 mm wide; a mature leaf's
+        /// or a canopy patch's spread far wider. The median, so that a piece of a neighbour
+        /// in the cut does not count against a shoot.
+        pub max_residual_mm: f64 = 7.0, in Positive;
+        /// Fewest points of the cloud handed to the search.
+        pub min_points: usize = 20;
+        /// The pose confidence (the detector's score times the geometry's plausibility)
+        /// below which a pose is rejected too; 0: only the checks above.
+        pub min_confidence: f64 = 0.0, in 0.0..=1.0;
     }
 }
 
@@ -61,24 +51,13 @@ impl VerifyParams {
     /// Checks every threshold; the error names each bad one, in declaration order.
     pub fn validate(&self) -> Result<(), ParamErrors> {
         let mut bad = ParamErrors::default();
-        let mut err = |field, value: f64, must: &str| {
-            bad.push("verify", field, format!("{value} (must be {must})"))
-        };
-        for (field, value) in [
-            ("max_box_mm", self.max_box_mm),
-            ("min_box_mm", self.min_box_mm),
-            ("max_extent_mm", self.max_extent_mm),
-            ("max_residual_mm", self.max_residual_mm),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                err(field, value, "a positive number of mm");
-            }
-        }
+        self.check_ranges(&mut bad);
         if self.min_box_mm >= self.max_box_mm {
-            err("min_box_mm", self.min_box_mm, "below max_box_mm");
-        }
-        if !(0.0..=1.0).contains(&self.min_confidence) {
-            err("min_confidence", self.min_confidence, "0..=1");
+            bad.push(
+                "verify",
+                "min_box_mm",
+                format!("{} (must be below max_box_mm)", self.min_box_mm),
+            );
         }
         bad.into_result()
     }
