@@ -12,6 +12,7 @@
 
 #![warn(missing_docs)]
 
+pub mod clock;
 pub mod cloud;
 pub mod config;
 pub mod detect;

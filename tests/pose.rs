@@ -43,6 +43,7 @@ fn search_never_raises_the_loss_and_vertices_are_cloud_points() {
             k: 12,
             max_iterations: 50_000,
             deadline: None,
+            clock: teabud::clock::Clock::monotonic(),
         };
         let o = s.search(&cl, &init, &lim, 0);
         assert!(o.loss <= l0, "cloud {i}: {} > {l0}", o.loss);

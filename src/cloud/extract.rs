@@ -56,6 +56,7 @@ use super::dbscan::{Dbscan, NOISE};
 use super::radius::RadiusFilter;
 use super::voxel::{PAPER_CAP, PAPER_CELL, VoxelFilter, VoxelOutcome};
 use super::{Point, dist2};
+use crate::clock::Clock;
 use crate::params::{NonNegative, ParamErrors, Positive, Section};
 
 /// Distance at which the radius filter's and DBSCAN's radii are given, metres.
@@ -271,10 +272,10 @@ impl StepTimes {
     }
 }
 
-/// Microseconds since `t`, and restarts it.
-fn lap(t: &mut std::time::Instant) -> f64 {
-    let now = std::time::Instant::now();
-    let us = (now - *t).as_secs_f64() * 1e6;
+/// Microseconds since `t` on `clock`, and restarts it.
+fn lap(clock: &Clock, t: &mut std::time::Duration) -> f64 {
+    let now = clock.now();
+    let us = now.saturating_sub(*t).as_secs_f64() * 1e6;
     *t = now;
     us
 }
@@ -304,6 +305,8 @@ pub struct Extractor {
     radius: RadiusFilter,
     dbscan: Dbscan,
     voxel: VoxelFilter,
+    /// What the step timings ([`StepTimes`]) are read on.
+    clock: Clock,
 }
 
 /// First and second moments of a cluster's points, and its lowest point along up.
@@ -335,9 +338,17 @@ struct ClusterScore {
 }
 
 impl Extractor {
-    /// An extractor with empty buffers.
+    /// An extractor with empty buffers, timing its steps on the host's monotonic clock.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// An extractor that times its steps on `clock`.
+    pub fn with_clock(clock: Clock) -> Self {
+        Self {
+            clock,
+            ..Self::default()
+        }
     }
 
     /// Pixel indices (row-major) of the chosen cluster's points, before the voxel filter,
@@ -354,6 +365,58 @@ impl Extractor {
     /// The pixels of [`Extractor::cluster_pixels`] the colour step gave back (its tail).
     pub fn rescued_pixels(&self) -> &[u32] {
         &self.cluster_pixels[self.cluster_pixels.len() - self.rescued..]
+    }
+
+    /// Step 2b: an occluder across the box's edge (a leaf in front of the bud) can be the
+    /// nearest dense surface of the box; the bud, which the detector centres, is the nearest
+    /// dense surface of the box's central half. Returns the depth the passthrough is set
+    /// from, and whether it is the central one (more than `gap` behind `near`).
+    fn skip_occluder(
+        &mut self,
+        near: u16,
+        params: &ExtractParams,
+        window: u16,
+        gap: u16,
+    ) -> (u16, bool) {
+        if params.occluder_gap_m <= 0.0 {
+            return (near, false);
+        }
+        self.centre_depths.sort_unstable();
+        match nearest_dense(
+            &self.centre_depths,
+            self.centre_depths.len(),
+            params,
+            window,
+        ) {
+            Some(c) if c > near.saturating_add(gap) => (c, true),
+            _ => (near, false),
+        }
+    }
+
+    /// Step 3: keeps in `kept` (and their pixels in `kept_pixels`) the deprojected points
+    /// with at least `min_points` neighbours within `radius`; returns how many.
+    fn radius_filter(&mut self, radius: f32, min_points: usize) -> usize {
+        self.radius
+            .mask(&self.points, f64::from(radius), min_points, &mut self.keep);
+        self.kept.clear();
+        self.kept_pixels.clear();
+        for ((p, k), keep) in self.points.iter().zip(&self.pixels).zip(&self.keep) {
+            if *keep {
+                self.kept.push(*p);
+                self.kept_pixels.push(*k);
+            }
+        }
+        self.kept.len()
+    }
+
+    /// Step 5: the points (and pixels) of DBSCAN's cluster `label` into `cluster`.
+    fn take_cluster(&mut self, label: i32) {
+        for ((p, k), l) in self.kept.iter().zip(&self.kept_pixels).zip(&self.labels) {
+            if *l == label {
+                self.cluster.push(*p);
+                self.cluster_pixels.push(*k);
+            }
+        }
     }
 
     /// Runs the chain on `bbox` (`[x1, y1, x2, y2]`, colour pixels) of `depth`, aligned to
@@ -386,7 +449,7 @@ impl Extractor {
             });
         }
         let mut stats = ExtractStats::default();
-        let mut clock = std::time::Instant::now();
+        let mut clock = self.clock.now();
         let rect = pixel_rect(bbox, params.box_margin, camera).ok_or(NoCloud::EmptyBox(bbox))?;
         stats.pixels_box = rect;
         let [u0, v0, u1, v1] = rect.map(|c| c as usize);
@@ -453,26 +516,10 @@ impl Extractor {
         let window = to_raw(params.dense_window_m);
         let near = nearest_dense(&self.depths, stats.valid, params, window)
             .expect("self.depths is not empty");
-        // Step 2b: an occluder across the box's edge (a leaf in front of the bud) can be the
-        // nearest dense surface of the box; the bud, which the detector centres, is the
-        // nearest dense surface of the box's central half.
-        let near = if params.occluder_gap_m > 0.0 {
-            self.centre_depths.sort_unstable();
-            match nearest_dense(
-                &self.centre_depths,
-                self.centre_depths.len(),
-                params,
-                window,
-            ) {
-                Some(c) if c > near.saturating_add(to_raw(params.occluder_gap_m)) => {
-                    stats.occluder_skipped = true;
-                    c
-                }
-                _ => near,
-            }
-        } else {
-            near
-        };
+        // Step 2b.
+        let near = self.skip_occluder(near, params, window, to_raw(params.occluder_gap_m));
+        stats.occluder_skipped = near.1;
+        let near = near.0;
         stats.near_depth_m = f32::from(near) * depth.scale;
         let keep_lo = to_raw(stats.near_depth_m - params.front_m).max(lo);
         let keep_hi = to_raw(stats.near_depth_m + params.behind_m).min(hi);
@@ -497,7 +544,7 @@ impl Extractor {
             }
         }
         stats.in_range = self.points.len();
-        stats.times.passthrough_us = lap(&mut clock);
+        stats.times.passthrough_us = lap(&self.clock, &mut clock);
 
         let scale = if params.scale_with_depth {
             stats.near_depth_m / REFERENCE_DEPTH_M
@@ -506,41 +553,22 @@ impl Extractor {
         };
         stats.radius_m = params.radius_m * scale;
         stats.eps_m = params.dbscan_eps_m * scale;
-        self.radius.mask(
-            &self.points,
-            f64::from(stats.radius_m),
-            params.radius_min_points,
-            &mut self.keep,
-        );
-        self.kept.clear();
-        self.kept_pixels.clear();
-        for ((p, k), keep) in self.points.iter().zip(&self.pixels).zip(&self.keep) {
-            if *keep {
-                self.kept.push(*p);
-                self.kept_pixels.push(*k);
-            }
-        }
-        stats.after_radius = self.kept.len();
-        stats.times.radius_us = lap(&mut clock);
+        stats.after_radius = self.radius_filter(stats.radius_m, params.radius_min_points);
+        stats.times.radius_us = lap(&self.clock, &mut clock);
         stats.clusters = self.dbscan.run(
             &self.kept,
             f64::from(stats.eps_m),
             params.dbscan_min_points,
             &mut self.labels,
         );
-        stats.times.dbscan_us = lap(&mut clock);
+        stats.times.dbscan_us = lap(&self.clock, &mut clock);
         let chosen = self.choose_cluster(stats.clusters, bbox, w);
         let Some(best) = chosen else {
             return Err(NoCloud::NoCluster {
                 points: stats.after_radius,
             });
         };
-        for ((p, k), l) in self.kept.iter().zip(&self.kept_pixels).zip(&self.labels) {
-            if *l == best {
-                self.cluster.push(*p);
-                self.cluster_pixels.push(*k);
-            }
-        }
+        self.take_cluster(best);
         if params.stem_join
             && let Some(up) = depth.up.map(Vector3::from).filter(|u| u.norm() > 0.0)
         {
@@ -559,12 +587,12 @@ impl Extractor {
             self.rescued = stats.rescued;
         }
         stats.cluster_points = self.cluster.len();
-        stats.times.choose_us = lap(&mut clock);
+        stats.times.choose_us = lap(&self.clock, &mut clock);
         let voxel =
             self.voxel
                 .filter_capped(&self.cluster, params.voxel_cell, params.max_points, out);
         stats.voxel = Some(voxel);
-        stats.times.voxel_us = lap(&mut clock);
+        stats.times.voxel_us = lap(&self.clock, &mut clock);
         if voxel.points_out < params.min_points.max(4) {
             return Err(NoCloud::TooFewPoints {
                 points: voxel.points_out,

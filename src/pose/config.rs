@@ -87,7 +87,8 @@ crate::section! {
 
 impl PoseConfig {
     /// The estimator's parameters, with `budget` as its time budget (the voxel cell, the
-    /// viewpoint and whether up is measured take their defaults: the caller sets them).
+    /// viewpoint, whether up is measured and the clock take their defaults: the caller sets
+    /// them).
     pub fn params(&self, budget: Duration) -> PoseParams {
         PoseParams {
             method: self.method,
@@ -110,6 +111,7 @@ impl PoseConfig {
             up: self.up,
             up_measured: false,
             viewpoint: [0.0; 3],
+            clock: crate::clock::Clock::monotonic(),
             stem_axis_depth: self.stem_axis_depth_mm / 1e3,
             hidden_stem: self.hidden_stem,
             up_prior: self.up_prior,

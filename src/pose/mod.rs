@@ -3,8 +3,8 @@
 //! stem arm, the refinement, and the frame and picking point. `docs/pose.md` has the why and
 //! the measurements.
 //!
-//! Pure: plain data in, plain data out. The only clock read is the deadline check of the
-//! anytime search.
+//! Pure: plain data in, plain data out. Time is read only on the clock the caller gives
+//! ([`PoseParams::clock`]), for the anytime search's deadline.
 
 pub mod config;
 pub mod frame;
@@ -15,7 +15,7 @@ pub mod refine;
 pub mod search;
 pub mod verify;
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use nalgebra::Vector3;
 
@@ -103,8 +103,9 @@ pub struct PoseParams {
     pub stem_axis_depth: f64,
     /// A cloud that shows no stem gets its pose from the bud and the leaf
     /// ([`refine::hidden_stem`], [`Estimate::stem_hidden`]); false leaves the search's
-    /// guess. Measured with `teabud eval-scene` (511 buds cut with the true boxes): 82.8 ->
-    /// 84.9 % correct, the generator's clouds (all with their stem) 88.5 -> 88.6 %.
+    /// guess. Measured with `teabud eval-scene` (511 buds cut with the true boxes): 84.9 %
+    /// correct with it, 82.8 % without; the generator's clouds (all with their stem) 88.6 %
+    /// with, 88.5 % without.
     pub hidden_stem: bool,
     /// How far the reported Z leans towards `up`, as a share of the angle between them
     /// (0: not at all; [`refine::lean_towards_up`]). A prior that a BL1 shoot grows near
@@ -139,6 +140,9 @@ pub struct PoseParams {
     /// the refinement discounts depth noise along the rays from it. A cloud moved into
     /// another frame must bring its viewpoint along.
     pub viewpoint: [f64; 3],
+    /// The clock the budget is measured on (the host's monotonic clock unless the caller
+    /// gives another).
+    pub clock: crate::clock::Clock,
 }
 
 impl Default for PoseParams {
@@ -189,7 +193,8 @@ pub enum EstimateError {
 
 /// With the geodesic start rooted at the lowest point, the search's v1 began at the stem's
 /// end: its arm's stem score counts this much (lower is more stem-like), a prior the thinness
-/// and up cues must overcome (measured: 85.5 -> 88.5 % correct on the tuning set).
+/// and up cues must overcome (on the tuning set 88.5 % correct with the weight, 85.5 %
+/// without).
 const ROOTED_STEM_WEIGHT: f64 = 0.5;
 
 /// Stem support (see [`refine::stem_support`], -2..2) at which a hypothesis is accepted
@@ -433,13 +438,14 @@ impl PoseEstimator {
         start: init::Init,
         up: [f64; 3],
         spare: usize,
-        deadline: Instant,
+        deadline: Duration,
         est: &mut Estimate,
     ) -> Fit {
         let limits = SearchLimits {
             k: params.k,
             max_iterations: params.max_iterations,
             deadline: Some(deadline),
+            clock: params.clock,
         };
         let n = params.n + spare;
         // A cloud too small for the spare arms is searched with the graph's n.
@@ -499,8 +505,9 @@ impl PoseEstimator {
     /// cloud does not confidently support the refined pose, each other arm is tried as the
     /// stem, refined, and kept if the cloud supports it better ([`refine::stem_support`]).
     /// Returns the support of the pose kept.
-    /// Measured on the tuning sets: 93.6 -> 94.4 % correct at 1 mm, 90.0 % at 2 mm either
-    /// way (trying them always as well: 94.6 %, for two more refinements on every cloud).
+    /// On the tuning sets: 94.4 % correct at 1 mm with the other stems tried, 93.6 % without;
+    /// 90.0 % at 2 mm either way (trying them always: 94.6 %, for two more refinements on
+    /// every cloud).
     fn other_stems(
         &mut self,
         cloud: &[Point],
@@ -623,7 +630,7 @@ impl PoseEstimator {
         params: &PoseParams,
         lead: Option<usize>,
     ) -> Result<(Estimate, usize), EstimateError> {
-        let start = Instant::now();
+        let start = params.clock.now();
         let mut won = 0;
         params.validate().map_err(EstimateError::Params)?;
         let deadline = start + params.budget;
@@ -730,140 +737,171 @@ impl PoseEstimator {
                         (init::Init::Hypotheses, _) => &all,
                         _ => &single,
                     };
-                let mut best: Option<(f64, Fit)> = None;
-                let mut best_hidden = false;
-                let lead = lead.filter(|&i| i < hypotheses.len());
-                let order = lead
-                    .into_iter()
-                    .chain((0..hypotheses.len()).filter(|&i| Some(i) != lead));
-                for i in order {
-                    let (start, up, spare) = hypotheses[i];
-                    let fit = self.fit(cloud, &axes, params, start, up, spare, deadline, &mut est);
-                    let score = if hypotheses.len() > 1 {
-                        fit.support
-                            .unwrap_or_else(|| refine::stem_support(cloud, &fit.pose, params.up))
-                    } else {
-                        0.0
-                    } - if spare > 0 { SPARE_MARGIN } else { 0.0 };
-                    let stop = fit.stop;
-                    if best.as_ref().is_none_or(|b| score > b.0) {
-                        // Whether this fit shows a hidden stem (see below), tested once per
-                        // new best; a confident one cannot (its stem window is full) and ends
-                        // the starts anyway.
-                        best_hidden = score < CONFIDENT_STEM_SUPPORT
-                            && params.hidden_stem
-                            && hypotheses.len() > 1
-                            && refine::hidden_stem(cloud, &fit.pose, params.up).is_some();
-                        best = Some((score, fit));
-                        won = i;
-                    }
-                    if stop != Stop::Converged {
-                        // Report why the search was cut, even when an earlier, converged
-                        // hypothesis is the one kept.
-                        est.stop = Some(stop);
-                        est.truncated = true;
-                        break;
-                    }
-                    // A well-supported stem ends the search for hypotheses: most clouds need
-                    // only the first (and the median time stays near one search).
-                    if best.as_ref().is_some_and(|b| b.0 >= CONFIDENT_STEM_SUPPORT) {
-                        break;
-                    }
-                    // So does a best fit with nothing below its origin at the cloud's bottom
-                    // (tested on the fit's own pose, before step 7's move onto the axis):
-                    // the stem is hidden, the pose comes from the bud and the leaf (below)
-                    // whichever start found that origin, and the other starts would only
-                    // take a bud or a leaf for the stem. Stopping here saves a quarter of the
-                    // pose time at the same accuracy (docs/pose.md step 4).
-                    if best_hidden {
-                        break;
-                    }
-                }
-                let (_, fit) = best.expect("at least one hypothesis");
-                est.vertices = keep_arms(&fit.vertices, params.n);
-                // The loss of the vertices reported (the search's, when it fitted no spare).
-                est.loss = Some(if est.vertices.len() == fit.vertices.len() {
-                    fit.loss
-                } else {
-                    loss(cloud, &est.vertices).map_or(fit.loss, |l| l.total)
-                });
-                est.pose = fit.pose;
-                if params.refine == refine::Refine::Junction {
-                    est.pose =
-                        refine::onto_axis(est.pose, params.viewpoint, params.stem_axis_depth);
-                }
-                if !est.truncated {
-                    est.stop = Some(fit.stop);
-                }
-                // Only the estimator's own choice among hypotheses, with an up to find the
-                // cloud's bottom by (a single start is a study of that start). A stem found
-                // far from a measured up is no stem of this shoot either.
-                if params.hidden_stem
-                    && hypotheses.len() > 1
-                    && !est.truncated
-                    && let Some((pose, mut vertices)) =
-                        refine::hidden_stem(cloud, &est.pose, params.up).or_else(|| {
-                            params.up_measured.then(|| {
-                                refine::implausible_stem(
-                                    cloud,
-                                    &est.pose,
-                                    params.up,
-                                    params.max_stem_tilt,
-                                )
-                            })?
-                        })
-                {
-                    // Z from the shoot's proportions is a guess too: leant towards a measured
-                    // up as a found stem's is (docs/pose.md step 8b).
-                    est.pose = if params.up_measured {
-                        refine::lean_bud_and_leaf(pose, &mut vertices, params.up, params.up_prior)
-                    } else {
-                        pose
-                    };
-                    est.vertices = vertices.into_iter().collect();
-                    est.stem_hidden = true;
-                } else if params.refine == refine::Refine::Junction
-                    && let Some(paper) = Pose::from_vertices(&est.vertices)
-                {
-                    // The reported bifurcation leaves out the points far beside the stem
-                    // (refine::reported_junction); the same stem line otherwise.
-                    let pose = refine::reported_junction(
-                        cloud,
-                        &est.vertices,
-                        paper,
-                        params.viewpoint,
-                        &mut self.refine,
-                    );
-                    // Then leant in view as far as the stem leaves its slope in depth
-                    // unmeasured (docs/pose.md step 7d), before the lean of step 7c.
-                    let pose = if params.up_measured {
-                        refine::lean_in_view(
-                            points,
-                            cloud,
-                            pose,
-                            params.viewpoint,
-                            params.up,
-                            params.view_prior,
-                            &mut self.refine,
-                        )
-                    } else {
-                        pose
-                    };
-                    let pose = refine::onto_axis(pose, params.viewpoint, params.stem_axis_depth);
-                    est.pose = if params.up_measured {
-                        refine::lean_towards_up(pose, params.up, params.up_prior)
-                    } else {
-                        pose
-                    };
-                }
-                est.stem_support = Some(refine::stem_core_contrast(cloud, &est.pose));
+                let (fit, i) =
+                    self.best_of_starts(cloud, &axes, params, hypotheses, deadline, lead, &mut est);
+                won = i;
+                self.report(points, cloud, params, hypotheses.len() > 1, fit, &mut est);
             }
         }
         est.picking_point = est.pose.picking_point(params.picking_distance);
-        est.elapsed = start.elapsed();
+        est.elapsed = params.clock.now().saturating_sub(start);
         self.cloud = owned;
         self.denoised = denoised_points;
         Ok((est, won))
+    }
+
+    /// Steps 3-4: the search from each start hypothesis in turn (`lead` first), until one
+    /// finds a confidently supported stem, shows a hidden stem, or the budget ends. Returns
+    /// the best-supported fit and the index of its hypothesis.
+    #[allow(clippy::too_many_arguments)]
+    fn best_of_starts(
+        &mut self,
+        cloud: &[Point],
+        axes: &pca::Axes,
+        params: &PoseParams,
+        hypotheses: &[(init::Init, [f64; 3], usize)],
+        deadline: Duration,
+        lead: Option<usize>,
+        est: &mut Estimate,
+    ) -> (Fit, usize) {
+        let mut won = 0;
+        let mut best: Option<(f64, Fit)> = None;
+        let mut best_hidden = false;
+        let lead = lead.filter(|&i| i < hypotheses.len());
+        let order = lead
+            .into_iter()
+            .chain((0..hypotheses.len()).filter(|&i| Some(i) != lead));
+        for i in order {
+            let (start, up, spare) = hypotheses[i];
+            let fit = self.fit(cloud, axes, params, start, up, spare, deadline, est);
+            let score = if hypotheses.len() > 1 {
+                fit.support
+                    .unwrap_or_else(|| refine::stem_support(cloud, &fit.pose, params.up))
+            } else {
+                0.0
+            } - if spare > 0 { SPARE_MARGIN } else { 0.0 };
+            let stop = fit.stop;
+            if best.as_ref().is_none_or(|b| score > b.0) {
+                // Whether this fit shows a hidden stem (see below), tested once per
+                // new best; a confident one cannot (its stem window is full) and ends
+                // the starts anyway.
+                best_hidden = score < CONFIDENT_STEM_SUPPORT
+                    && params.hidden_stem
+                    && hypotheses.len() > 1
+                    && refine::hidden_stem(cloud, &fit.pose, params.up).is_some();
+                best = Some((score, fit));
+                won = i;
+            }
+            if stop != Stop::Converged {
+                // Report why the search was cut, even when an earlier, converged
+                // hypothesis is the one kept.
+                est.stop = Some(stop);
+                est.truncated = true;
+                break;
+            }
+            // A well-supported stem ends the search for hypotheses: most clouds need
+            // only the first (and the median time stays near one search).
+            if best.as_ref().is_some_and(|b| b.0 >= CONFIDENT_STEM_SUPPORT) {
+                break;
+            }
+            // So does a best fit with nothing below its origin at the cloud's bottom
+            // (tested on the fit's own pose, before step 7's move onto the axis):
+            // the stem is hidden, the pose comes from the bud and the leaf (below)
+            // whichever start found that origin, and the other starts would only
+            // take a bud or a leaf for the stem. Stopping here saves a quarter of the
+            // pose time at the same accuracy (docs/pose.md step 4).
+            if best_hidden {
+                break;
+            }
+        }
+        let (_, fit) = best.expect("at least one hypothesis");
+        (fit, won)
+    }
+
+    /// Steps 7-8: the reported vertices, loss and frame of the chosen fit: onto the stem's
+    /// axis, a hidden or implausible stem's pose from the bud and the leaf (only when the
+    /// estimator chose among `several` hypotheses), otherwise the reported bifurcation and the
+    /// leans towards a measured up.
+    fn report(
+        &mut self,
+        points: &[Point],
+        cloud: &[Point],
+        params: &PoseParams,
+        several: bool,
+        fit: Fit,
+        est: &mut Estimate,
+    ) {
+        est.vertices = keep_arms(&fit.vertices, params.n);
+        // The loss of the vertices reported (the search's, when it fitted no spare).
+        est.loss = Some(if est.vertices.len() == fit.vertices.len() {
+            fit.loss
+        } else {
+            loss(cloud, &est.vertices).map_or(fit.loss, |l| l.total)
+        });
+        est.pose = fit.pose;
+        if params.refine == refine::Refine::Junction {
+            est.pose = refine::onto_axis(est.pose, params.viewpoint, params.stem_axis_depth);
+        }
+        if !est.truncated {
+            est.stop = Some(fit.stop);
+        }
+        // Only the estimator's own choice among hypotheses, with an up to find the
+        // cloud's bottom by (a single start is a study of that start). A stem found
+        // far from a measured up is no stem of this shoot either.
+        if params.hidden_stem
+            && several
+            && !est.truncated
+            && let Some((pose, mut vertices)) = refine::hidden_stem(cloud, &est.pose, params.up)
+                .or_else(|| {
+                    params.up_measured.then(|| {
+                        refine::implausible_stem(cloud, &est.pose, params.up, params.max_stem_tilt)
+                    })?
+                })
+        {
+            // Z from the shoot's proportions is a guess too: leant towards a measured
+            // up as a found stem's is (docs/pose.md step 8b).
+            est.pose = if params.up_measured {
+                refine::lean_bud_and_leaf(pose, &mut vertices, params.up, params.up_prior)
+            } else {
+                pose
+            };
+            est.vertices = vertices.into_iter().collect();
+            est.stem_hidden = true;
+        } else if params.refine == refine::Refine::Junction
+            && let Some(paper) = Pose::from_vertices(&est.vertices)
+        {
+            // The reported bifurcation leaves out the points far beside the stem
+            // (refine::reported_junction); the same stem line otherwise.
+            let pose = refine::reported_junction(
+                cloud,
+                &est.vertices,
+                paper,
+                params.viewpoint,
+                &mut self.refine,
+            );
+            // Then leant in view as far as the stem leaves its slope in depth
+            // unmeasured (docs/pose.md step 7d), before the lean of step 7c.
+            let pose = if params.up_measured {
+                refine::lean_in_view(
+                    points,
+                    cloud,
+                    pose,
+                    params.viewpoint,
+                    params.up,
+                    params.view_prior,
+                    &mut self.refine,
+                )
+            } else {
+                pose
+            };
+            let pose = refine::onto_axis(pose, params.viewpoint, params.stem_axis_depth);
+            est.pose = if params.up_measured {
+                refine::lean_towards_up(pose, params.up, params.up_prior)
+            } else {
+                pose
+            };
+        }
+        est.stem_support = Some(refine::stem_core_contrast(cloud, &est.pose));
     }
 }
 
@@ -953,6 +991,52 @@ mod tests {
         // No graph (the PCA baseline): nothing is dropped.
         trim_far(&points, &[], 0.005, &mut out);
         assert_eq!(out, points.to_vec());
+    }
+
+    thread_local! {
+        static TICKS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+    }
+
+    /// A clock that advances 10 us each time it is read, on this thread only.
+    fn ticking() -> Duration {
+        TICKS.with(|t| {
+            t.set(t.get() + 1);
+            Duration::from_micros(10 * t.get())
+        })
+    }
+
+    /// The search stops where the caller's clock says the budget ends: with a clock that
+    /// advances by rule, the same cloud stops at the same iteration on every run, on any
+    /// machine; the host's clock with an hour's budget never stops it.
+    #[test]
+    fn the_budget_runs_on_the_callers_clock() {
+        let (cloud, _) = refine::three_arms(3);
+        let mut e = PoseEstimator::new();
+        let rule = PoseParams {
+            budget: Duration::from_micros(30),
+            clock: crate::clock::Clock::new(ticking),
+            ..PoseParams::default()
+        };
+        let runs: Vec<Estimate> = (0..3)
+            .map(|_| {
+                TICKS.with(|t| t.set(0));
+                e.estimate(&cloud, &rule).unwrap()
+            })
+            .collect();
+        assert!(
+            runs[0].truncated,
+            "three clock reads cannot finish the search"
+        );
+        for r in &runs[1..] {
+            assert_eq!(r.iterations, runs[0].iterations);
+            assert_eq!(r.vertices, runs[0].vertices);
+            assert_eq!(r.elapsed, runs[0].elapsed);
+        }
+        let host = PoseParams {
+            budget: Duration::from_secs(3600),
+            ..PoseParams::default()
+        };
+        assert!(!e.estimate(&cloud, &host).unwrap().truncated);
     }
 
     #[test]

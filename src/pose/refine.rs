@@ -8,9 +8,9 @@
 //! - [`Refine::Junction`] (default): the stem's direction as the densest thin ray from its
 //!   end, a line through the stem's points (re-selected three times around the current line,
 //!   below v0, the spread along the viewing ray down-weighted), then the bifurcation on that
-//!   line where the bud's and the leaf's points leave it. On the held-out synthetic clouds it
-//!   takes the median Z error from 8.3 to 2.3 degrees and the correct rate from 60 to 87 %
-//!   (`docs/pose.md`).
+//!   line where the bud's and the leaf's points leave it. On the held-out synthetic clouds
+//!   the median Z error is 2.3 degrees with it and 8.3 without, the correct rate 87 % with it
+//!   and 60 % without (`docs/pose.md`).
 //! - [`Refine::StemAxis`], [`Refine::Stem`]: a line through the points the loss gives to the
 //!   stem (v1 and e0); measured worse than no refinement (those sets mix in the bud's and
 //!   leaf's points near v0), kept for comparison.
@@ -208,7 +208,8 @@ const STEM_RADIUS_M: f64 = 0.0025;
 const OFF_STEM_M: f64 = 0.003;
 /// In that lateral distance the component along the viewing ray counts this much: D4xx
 /// depth noise (along the ray) would otherwise throw the stem's own points out of its band
-/// and put the bifurcation too low (measured on 2 mm clouds: 57 -> 66 % correct).
+/// and put the bifurcation too low (on 2 mm clouds 66 % correct with the weight, 57 %
+/// without).
 const LATERAL_RAY_WEIGHT: f64 = 0.25;
 /// The stem line is fitted to points at least this far below v0.
 const BELOW_V0_M: f64 = 0.002;
@@ -220,8 +221,9 @@ const JUNCTION_QUANTILE: f64 = 0.05;
 const JUNCTION_BIAS_M: f64 = 0.0045;
 /// An off-stem point counts for the bifurcation only with at least this many cloud points
 /// (itself included) within this radius: isolated strays below the junction (flying pixels,
-/// noise) otherwise set the low quantile. Measured on the tuning clouds: 92.4 -> 93.6 %
-/// correct at 1 mm noise, 88.0 -> 90.0 % at 2 mm (3-5 mm and 3-8 points all within 0.4).
+/// noise) otherwise set the low quantile. On the tuning clouds 93.6 % correct with the
+/// count at 1 mm noise (92.4 % without), 90.0 % at 2 mm (88.0 % without); 3-5 mm and 3-8
+/// points all within 0.4 points of each other.
 const JUNCTION_NEIGHBOUR_RADIUS_M: f32 = 0.004;
 const JUNCTION_NEIGHBOURS: usize = 5;
 /// The off-stem points that mark the bifurcation are the lowest of one run without a gap
@@ -235,7 +237,7 @@ const JUNCTION_RUN_FROM: f64 = 0.25;
 
 /// Depth noise of a D4xx lies along the viewing ray and is several times the lateral error,
 /// so the stem line is fitted with the ray component of the spread shrunk by this factor
-/// (measured: median Z error 3.2 -> 2.1 degrees on the synthetic clouds).
+/// (on the synthetic clouds the median Z error is 2.1 degrees with the factor, 3.2 without).
 const RAY_WEIGHT: f64 = 0.5;
 
 /// Centroid and principal direction of `pts` (oriented like `like`), the spread along the

@@ -7,9 +7,10 @@
 //! whole cycle improves nothing, at T iterations, or at the deadline; the best set so far is
 //! always what it returns.
 
-use std::time::Instant;
+use std::time::Duration;
 
 use super::loss::{BATCH, LossEvaluator, MAX_VERTICES, loss};
+use crate::clock::Clock;
 use crate::cloud::{Point, dist2};
 
 /// Vertex indices into the searched cloud, v0..vn.
@@ -34,8 +35,10 @@ pub struct SearchLimits {
     pub k: usize,
     /// Most loss evaluations (T).
     pub max_iterations: usize,
-    /// Return the best so far once this instant has passed.
-    pub deadline: Option<Instant>,
+    /// Return the best so far once `clock` reads this or later.
+    pub deadline: Option<Duration>,
+    /// The clock the deadline is read on.
+    pub clock: Clock,
 }
 
 /// The outcome of one search.
@@ -101,7 +104,7 @@ impl Searcher {
                 if failed_at[q] == moves {
                     continue;
                 }
-                if limits.deadline.is_some_and(|d| Instant::now() >= d) {
+                if limits.deadline.is_some_and(|d| limits.clock.now() >= d) {
                     break 'outer Stop::Budget;
                 }
                 let moves_before = moves;

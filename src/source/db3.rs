@@ -335,114 +335,15 @@ impl Db3Source {
             OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
         )
         .map_err(|e| db_err(e, "cannot open the database"))?;
-        let mut topics: HashMap<i64, Kind> = HashMap::new();
-        {
-            let mut st = db
-                .prepare("SELECT id, name FROM topics")
-                .map_err(|e| db_err(e, "no rosbag2 topics table"))?;
-            let rows = st
-                .query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?)))
-                .map_err(|e| db_err(e, "reading topics"))?;
-            for row in rows {
-                let (id, name) = row.map_err(|e| db_err(e, "reading topics"))?;
-                if let Some(k) = classify(&name) {
-                    topics.insert(id, k);
-                }
-            }
-        }
-        let corrupt = |id: i64, e: String| SourceError::Database {
-            path: path.clone(),
-            message: format!("message row {id}: {e}"),
-        };
-        let (mut depth_rows, mut color_rows) = (Vec::new(), Vec::new());
-        let mut model = [None, None];
-        let mut k_d: [Option<CameraInfoMsg>; 2] = [None, None];
-        let mut scale = None;
-        let mut tf: HashMap<String, Isometry3<f64>> = HashMap::new();
-        let mut st = db
-            .prepare("SELECT id, topic_id, CASE WHEN length(data) < 65536 THEN data END FROM messages ORDER BY timestamp, id")
-            .map_err(|e| db_err(e, "no rosbag2 messages table"))?;
-        let rows = st
-            .query_map([], |r| {
-                Ok((
-                    r.get::<_, i64>(0)?,
-                    r.get::<_, i64>(1)?,
-                    r.get::<_, Option<Vec<u8>>>(2)?,
-                ))
-            })
-            .map_err(|e| db_err(e, "reading messages"))?;
-        for row in rows {
-            let (id, topic, data) = row.map_err(|e| db_err(e, "reading messages"))?;
-            let Some(&kind) = topics.get(&topic) else {
-                continue;
-            };
-            let small = || {
-                data.as_deref()
-                    .ok_or_else(|| corrupt(id, "unexpectedly large message".into()))
-            };
-            let s = |d: bool| usize::from(!d);
-            match kind {
-                Kind::Image { depth, compressed } => {
-                    let r = ImageRow {
-                        id,
-                        compressed,
-                        timestamp_ms: f64::NAN,
-                    };
-                    if depth {
-                        depth_rows.push(r)
-                    } else {
-                        color_rows.push(r)
-                    }
-                }
-                Kind::Metadata { depth } => {
-                    let text = string_msg(small()?).map_err(|e| corrupt(id, e))?;
-                    let ts = key_values(&text)
-                        .get("timestamp")
-                        .and_then(|v| v.parse::<f64>().ok());
-                    let rows = if depth {
-                        &mut depth_rows
-                    } else {
-                        &mut color_rows
-                    };
-                    if let (Some(last), Some(ts)) = (rows.last_mut(), ts)
-                        && last.timestamp_ms.is_nan()
-                    {
-                        last.timestamp_ms = ts;
-                    }
-                }
-                Kind::CameraInfo { depth } => {
-                    if k_d[s(depth)].is_none() {
-                        k_d[s(depth)] = Some(camera_info(small()?).map_err(|e| corrupt(id, e))?);
-                    }
-                }
-                Kind::ModelName { depth } => {
-                    let text = string_msg(small()?).map_err(|e| corrupt(id, e))?;
-                    if let Some(m) = key_values(&text).get("model") {
-                        model[s(depth)] = Some(m.to_string());
-                    }
-                }
-                Kind::DepthUnits => {
-                    let text = string_msg(small()?).map_err(|e| corrupt(id, e))?;
-                    let v: f32 = text
-                        .trim()
-                        .parse()
-                        .map_err(|_| corrupt(id, format!("depth unit `{text}`")))?;
-                    if !(v.is_finite() && v > 0.0) {
-                        return Err(corrupt(
-                            id,
-                            format!("depth unit {v} is not a positive number"),
-                        ));
-                    }
-                    scale = Some(v);
-                }
-                Kind::TfStatic => {
-                    for (child, iso) in tf_static(small()?).map_err(|e| corrupt(id, e))? {
-                        tf.insert(child, iso);
-                    }
-                }
-            }
-        }
-        drop(st);
+        let topics = read_topics(&db, &db_err)?;
+        let Scan {
+            mut depth_rows,
+            mut color_rows,
+            model,
+            k_d,
+            scale,
+            tf,
+        } = scan_messages(&db, &topics, &path, &db_err)?;
         let missing = |message: String| SourceError::Missing {
             path: path.clone(),
             message,
@@ -579,6 +480,149 @@ impl FrameSource for Db3Source {
         self.failed = f.is_err();
         Some(f)
     }
+}
+
+/// The rosbag2 topics this reader uses, by their id.
+fn read_topics(
+    db: &Connection,
+    db_err: &dyn Fn(rusqlite::Error, &str) -> SourceError,
+) -> Result<HashMap<i64, Kind>, SourceError> {
+    let mut topics: HashMap<i64, Kind> = HashMap::new();
+    {
+        let mut st = db
+            .prepare("SELECT id, name FROM topics")
+            .map_err(|e| db_err(e, "no rosbag2 topics table"))?;
+        let rows = st
+            .query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, String>(1)?)))
+            .map_err(|e| db_err(e, "reading topics"))?;
+        for row in rows {
+            let (id, name) = row.map_err(|e| db_err(e, "reading topics"))?;
+            if let Some(k) = classify(&name) {
+                topics.insert(id, k);
+            }
+        }
+    }
+    Ok(topics)
+}
+
+/// What one pass over the messages table finds: the image rows with their timestamps, and
+/// the streams' camera info, distortion models, depth unit and static transforms.
+#[derive(Default)]
+struct Scan {
+    depth_rows: Vec<ImageRow>,
+    color_rows: Vec<ImageRow>,
+    model: [Option<String>; 2],
+    k_d: [Option<CameraInfoMsg>; 2],
+    scale: Option<f32>,
+    tf: HashMap<String, Isometry3<f64>>,
+}
+
+/// Reads every message of the used topics once, in time order (images by row id only:
+/// their data is read when the frame is).
+fn scan_messages(
+    db: &Connection,
+    topics: &HashMap<i64, Kind>,
+    path: &Path,
+    db_err: &dyn Fn(rusqlite::Error, &str) -> SourceError,
+) -> Result<Scan, SourceError> {
+    let corrupt = |id: i64, e: String| SourceError::Database {
+        path: path.to_path_buf(),
+        message: format!("message row {id}: {e}"),
+    };
+    let mut scan = Scan::default();
+    let Scan {
+        depth_rows,
+        color_rows,
+        model,
+        k_d,
+        scale,
+        tf,
+    } = &mut scan;
+    let mut st = db
+        .prepare("SELECT id, topic_id, CASE WHEN length(data) < 65536 THEN data END FROM messages ORDER BY timestamp, id")
+        .map_err(|e| db_err(e, "no rosbag2 messages table"))?;
+    let rows = st
+        .query_map([], |r| {
+            Ok((
+                r.get::<_, i64>(0)?,
+                r.get::<_, i64>(1)?,
+                r.get::<_, Option<Vec<u8>>>(2)?,
+            ))
+        })
+        .map_err(|e| db_err(e, "reading messages"))?;
+    for row in rows {
+        let (id, topic, data) = row.map_err(|e| db_err(e, "reading messages"))?;
+        let Some(&kind) = topics.get(&topic) else {
+            continue;
+        };
+        let small = || {
+            data.as_deref()
+                .ok_or_else(|| corrupt(id, "unexpectedly large message".into()))
+        };
+        let s = |d: bool| usize::from(!d);
+        match kind {
+            Kind::Image { depth, compressed } => {
+                let r = ImageRow {
+                    id,
+                    compressed,
+                    timestamp_ms: f64::NAN,
+                };
+                if depth {
+                    depth_rows.push(r)
+                } else {
+                    color_rows.push(r)
+                }
+            }
+            Kind::Metadata { depth } => {
+                let text = string_msg(small()?).map_err(|e| corrupt(id, e))?;
+                let ts = key_values(&text)
+                    .get("timestamp")
+                    .and_then(|v| v.parse::<f64>().ok());
+                let rows = if depth {
+                    &mut *depth_rows
+                } else {
+                    &mut *color_rows
+                };
+                if let (Some(last), Some(ts)) = (rows.last_mut(), ts)
+                    && last.timestamp_ms.is_nan()
+                {
+                    last.timestamp_ms = ts;
+                }
+            }
+            Kind::CameraInfo { depth } => {
+                if k_d[s(depth)].is_none() {
+                    k_d[s(depth)] = Some(camera_info(small()?).map_err(|e| corrupt(id, e))?);
+                }
+            }
+            Kind::ModelName { depth } => {
+                let text = string_msg(small()?).map_err(|e| corrupt(id, e))?;
+                if let Some(m) = key_values(&text).get("model") {
+                    model[s(depth)] = Some(m.to_string());
+                }
+            }
+            Kind::DepthUnits => {
+                let text = string_msg(small()?).map_err(|e| corrupt(id, e))?;
+                let v: f32 = text
+                    .trim()
+                    .parse()
+                    .map_err(|_| corrupt(id, format!("depth unit `{text}`")))?;
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(corrupt(
+                        id,
+                        format!("depth unit {v} is not a positive number"),
+                    ));
+                }
+                *scale = Some(v);
+            }
+            Kind::TfStatic => {
+                for (child, iso) in tf_static(small()?).map_err(|e| corrupt(id, e))? {
+                    tf.insert(child, iso);
+                }
+            }
+        }
+    }
+    drop(st);
+    Ok(scan)
 }
 
 #[cfg(test)]
