@@ -18,6 +18,7 @@ use crate::params::{
 };
 pub use crate::pose::PoseConfig;
 pub use crate::pose::verify::VerifyParams;
+pub use crate::track::TrackParams;
 
 /// The longest budget a stage can be given, ms (an hour): longer is a typo, and would
 /// overflow the deadline's arithmetic.
@@ -37,6 +38,8 @@ pub struct Config {
     pub pose: PoseConfig,
     /// Which detections are picking targets: the geometric checks of each fitted pose.
     pub verify: VerifyParams,
+    /// Buds tracked across frames.
+    pub track: TrackParams,
     /// Time budgets per stage.
     pub budget: BudgetConfig,
     /// Threads, queues and the drop policy.
@@ -69,12 +72,13 @@ fn info<S: Section>() -> SectionInfo {
 }
 
 /// Every section, in the order of [`Config`] and of the file.
-pub fn sections() -> [SectionInfo; 9] {
+pub fn sections() -> [SectionInfo; 10] {
     [
         info::<DetectConfig>(),
         info::<ExtractParams>(),
         info::<PoseConfig>(),
         info::<VerifyParams>(),
+        info::<TrackParams>(),
         info::<BudgetConfig>(),
         info::<PipelineConfig>(),
         info::<OutputConfig>(),
@@ -436,6 +440,7 @@ impl Config {
             self.extract.validate(),
             self.pose.params(std::time::Duration::ZERO).validate(),
             self.verify.validate(),
+            self.track.validate(),
         ] {
             bad.0.extend(r.err().map(|e| e.0).unwrap_or_default());
         }

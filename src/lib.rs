@@ -23,3 +23,4 @@ pub mod pipeline;
 pub mod pose;
 pub mod sink;
 pub mod source;
+pub mod track;

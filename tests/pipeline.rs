@@ -338,6 +338,7 @@ fn without_timing(path: &Path) -> Vec<serde_json::Value> {
         .map(|l| {
             let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
             v.as_object_mut().unwrap().remove("times_ms");
+            v.as_object_mut().unwrap().remove("capture_unix_ns");
             for b in v["buds"].as_array_mut().unwrap() {
                 b.as_object_mut().unwrap().remove("times_ms");
             }
@@ -558,12 +559,16 @@ fn a_worker_panic_fails_one_bud_and_the_run_goes_on() {
         failed.no_pose.as_deref().unwrap().contains("panicked"),
         "{failed:?}"
     );
-    // Everything else as without the fault (lossless: the records reproduce).
+    // Everything else as without the fault (lossless: the records reproduce), tracking
+    // aside: the bud without a pose changes what the tracker sees.
     let strip = |mut f: Vec<teabud::sink::FrameRecord>| {
         for r in &mut f {
             r.times_ms = Default::default();
+            r.capture_unix_ns = 0;
+            r.tracks.clear();
             for b in &mut r.buds {
                 b.times_ms = Default::default();
+                (b.track_id, b.target) = (None, false);
             }
         }
         f

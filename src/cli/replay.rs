@@ -10,7 +10,10 @@ use clap::{Args, ValueEnum};
 use teabud::cloud::ply::{self, WriteFormat};
 use teabud::config::{Config, Policy};
 use teabud::detect::{Detector, Model};
-use teabud::eval::{GroundTruth, GtCloud, MatchedBud, SceneTruth, TruthDetect, score_replay};
+use teabud::eval::{
+    GroundTruth, GtCloud, MatchedBud, SceneTruth, TrackedBud, TruthDetect, score_replay,
+    score_tracks,
+};
 use teabud::pipeline::stats::{RunSummary, Stat};
 use teabud::pipeline::{Detect, ModelDetect, RunOptions};
 use teabud::sink::annotate::Annotate;
@@ -329,6 +332,34 @@ fn feed_watchdog(
     }
 }
 
+/// A frame's buds as tracking is scored: track, target, and both poses in the camera frame
+/// (the fused pose only when the records are in the camera frame).
+fn tracked_buds(f: &FrameOutput) -> Vec<TrackedBud> {
+    let fused = |id: u64| {
+        let t = f.record.tracks.iter().find(|t| t.id == id)?;
+        (f.record.frame == "camera").then(|| {
+            let r = t.pose.rotation;
+            teabud::pose::Pose {
+                origin: t.pose.origin.into(),
+                rotation: nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_fn(
+                    |i, j| r[i][j],
+                )),
+            }
+        })
+    };
+    f.record
+        .buds
+        .iter()
+        .zip(&f.camera_poses)
+        .map(|(b, p)| TrackedBud {
+            track: b.track_id,
+            target: b.target,
+            single: *p,
+            fused: b.track_id.and_then(fused),
+        })
+        .collect()
+}
+
 impl EvalReplayCmd {
     pub fn run(self) -> anyhow::Result<ExitCode> {
         let (config, detect, truth) = self.args.setup()?;
@@ -372,6 +403,15 @@ impl EvalReplayCmd {
             })
             .collect();
         let score = score_replay(&truth, &scored, self.min_visible);
+        let tracked: Vec<(u64, Vec<TrackedBud>)> = frames
+            .iter()
+            .map(|f| (f.record.seq, tracked_buds(f)))
+            .collect();
+        let tracking = config
+            .track
+            .enabled
+            .then(|| score_tracks(&truth, &tracked, &score.pairs, self.min_visible))
+            .flatten();
         if let Some(dir) = &self.save_matched {
             let n = save_matched(dir, &truth, &frames, &score.pairs)?;
             eprintln!("{n} matched clouds and their truth: {}", dir.display());
@@ -382,7 +422,8 @@ impl EvalReplayCmd {
                 serde_json::to_string_pretty(&serde_json::json!({
                     "precision": score.precision, "recall": score.recall,
                     "published_precision": score.published_precision,
-                    "pose_correct_rate": score.pose_correct_rate, "score": score, "summary": summary,
+                    "pose_correct_rate": score.pose_correct_rate, "score": score,
+                    "tracking": tracking, "summary": summary,
                 }))?
             );
         } else {
@@ -410,6 +451,23 @@ impl EvalReplayCmd {
                 score.origin_mm_median,
                 score.z_deg_median
             );
+            if let Some(t) = &tracking {
+                outln!(
+                    "tracking: {} true buds; identity switches {} ({:.1} per 100), fragmentations {} ({:.1} per 100), MOTA {:.3}",
+                    t.true_buds,
+                    t.id_switches,
+                    t.id_switches_per_100,
+                    t.fragmentations,
+                    t.fragmentations_per_100,
+                    t.mota
+                );
+                outln!(
+                    "  on {} matched buds with a track: correct poses {:.1} % single-frame, {:.1} % fused",
+                    t.compared,
+                    100.0 * t.single_correct_rate,
+                    100.0 * t.fused_correct_rate
+                );
+            }
             if let Some(m) = &score.misses {
                 outln!("the matched buds' poses, by what their cloud holds (--breakdown):");
                 for (label, n) in m.rows() {
@@ -439,7 +497,7 @@ fn save_matched(
         units: "m".into(),
         clouds: Vec::new(),
     };
-    for m in pairs {
+    for m in pairs.iter().filter(|m| m.counted) {
         let (Some(f), Some(t)) = (by_seq.get(&m.seq), truth_by_seq.get(&m.seq)) else {
             continue;
         };

@@ -5,12 +5,14 @@
 pub mod extract;
 pub mod pose;
 pub mod replay;
+pub mod track;
 pub mod truth;
 pub mod verify;
 
 pub use extract::*;
 pub use pose::*;
 pub use replay::*;
+pub use track::*;
 pub use truth::*;
 
 #[cfg(test)]
@@ -83,6 +85,7 @@ mod tests {
                 seq: 0,
                 up: [0.0, -1.0, 0.0],
                 buds: vec![SceneTruthBud {
+                    id: Some(1),
                     class: 0,
                     bbox: [10.0, 10.0, 50.0, 50.0],
                     visible: 1.0,

@@ -31,6 +31,10 @@ pub struct SceneTruthFrame {
 /// The truth of one bud in one frame.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct SceneTruthBud {
+    /// The bud's id, the same in every frame it is in (recordings without one cannot score
+    /// tracking).
+    #[serde(default)]
+    pub id: Option<u64>,
     /// Class index.
     pub class: u32,
     /// Box of its visible pixels.
@@ -100,7 +104,8 @@ pub struct ReplayScore {
     /// and box, to find them in `teabud replay --annotate` pictures and `--save-clouds`
     /// PLYs of the same recording).
     pub wrong_poses: Option<Vec<WrongPose>>,
-    /// Which detection matched which true bud (counted ones only), in scoring order.
+    /// Which detection matched which true bud (`counted` says whether the bud counts), in
+    /// scoring order.
     #[serde(skip)]
     pub pairs: Vec<MatchedBud>,
 }
@@ -114,6 +119,9 @@ pub struct MatchedBud {
     pub detection: usize,
     /// Index of the true bud in the frame's truth.
     pub truth: usize,
+    /// Whether the true bud is counted (visible enough, a box large enough): a detection
+    /// on an uncounted bud is neither a hit nor a false detection.
+    pub counted: bool,
 }
 
 /// One matched bud without a correct pose.
@@ -302,6 +310,12 @@ pub fn score_replay(
                 Some((j, _)) => {
                     taken[j] = true;
                     if !counted(&t.buds[j]) {
+                        pairs.push(MatchedBud {
+                            seq: *seq,
+                            detection: i,
+                            truth: j,
+                            counted: false,
+                        });
                         continue;
                     }
                     detections += 1;
@@ -312,6 +326,7 @@ pub fn score_replay(
                         seq: *seq,
                         detection: i,
                         truth: j,
+                        counted: true,
                     });
                     let mut dev = None;
                     if let (Some(p), Some(tp)) = (pose, Pose::from_vertices(&t.buds[j].vertices)) {

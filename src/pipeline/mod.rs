@@ -41,8 +41,10 @@ use crate::pose::verify::{Evidence, verify};
 use crate::pose::{Pose, PoseEstimator};
 use crate::sink::{
     BudCloud, BudRecord, BudTimes, FrameOutput, FrameRecord, FrameTimes, PoseRecord, SCHEMA, Sink,
+    TrackRecord,
 };
 use crate::source::{ColorImage, FrameSource, RgbdFrame};
+use crate::track::{Observation, TrackState, TrackView, Tracker};
 use stats::{Histogram, Misses, RunSummary, Stages};
 
 /// Paced replay: a gap between two frames' timestamps longer than this (ms) is a
@@ -80,6 +82,8 @@ struct Captured {
     index: u64,
     frame: RgbdFrame,
     at: Instant,
+    /// The host's wall clock at the same moment, ns since the Unix epoch.
+    unix_ns: u64,
 }
 
 /// What the workers share of one frame.
@@ -310,6 +314,9 @@ fn source_stage(
             index: captured,
             frame,
             at: Instant::now(),
+            unix_ns: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)),
         };
         captured += 1;
         loop {
@@ -360,6 +367,7 @@ fn detect_stage(
         index,
         mut frame,
         at,
+        unix_ns,
     } in &frames
     {
         let _span = info_span!("detect", index, seq = frame.seq).entered();
@@ -394,6 +402,7 @@ fn detect_stage(
             schema: SCHEMA,
             index,
             seq: frame.seq,
+            capture_unix_ns: unix_ns,
             depth_timestamp_ms: frame.depth_timestamp_ms,
             color_timestamp_ms: frame.color_timestamp_ms,
             frame: if config.output.camera_to_base.is_some() {
@@ -409,6 +418,7 @@ fn detect_stage(
             },
             error,
             buds: Vec::new(),
+            tracks: Vec::new(),
             times_ms: FrameTimes {
                 queue: (t0 - at).as_secs_f64() * 1e3,
                 detect: detect_ms,
@@ -488,6 +498,8 @@ fn bud_record(id: usize, det: &Detection) -> BudRecord {
         confidence: None,
         rejected: None,
         evidence: None,
+        track_id: None,
+        target: false,
         times_ms: BudTimes::default(),
     }
 }
@@ -715,6 +727,70 @@ struct Pending {
     left: usize,
 }
 
+/// The tracker of a run, fed the frames in the order the sinks get them, in the frame the
+/// records report poses in.
+struct Tracking {
+    tracker: Tracker,
+    observations: Vec<Option<Observation>>,
+    views: Vec<TrackView>,
+    picking_m: f64,
+}
+
+impl Tracking {
+    fn new(config: &Config) -> Self {
+        Self {
+            tracker: Tracker::new(config.track),
+            observations: Vec::new(),
+            views: Vec::new(),
+            picking_m: config.pose.picking_mm / 1e3,
+        }
+    }
+
+    /// Tracks the record's verified poses: each bud's `track_id`, `target` (only on a
+    /// confirmed track), and the frame's `tracks` with their fused poses.
+    fn track(&mut self, record: &mut FrameRecord) {
+        self.observations.clear();
+        self.observations.extend(record.buds.iter().map(|b| {
+            b.pose.as_ref().map(|p| Observation {
+                bbox: b.bbox,
+                origin: p.origin.into(),
+                x: [0, 1, 2].map(|r| p.rotation[r][0]).into(),
+                z: [0, 1, 2].map(|r| p.rotation[r][2]).into(),
+            })
+        }));
+        let time_s = record.depth_timestamp_ms / 1e3;
+        if !self
+            .tracker
+            .update(time_s, &self.observations, &mut self.views)
+        {
+            return;
+        }
+        for b in record.buds.iter_mut() {
+            b.target = false;
+        }
+        for v in &self.views {
+            if let Some(i) = v.observation {
+                let b = &mut record.buds[i];
+                b.track_id = Some(v.id);
+                b.target = v.state == TrackState::Confirmed;
+            }
+            let pose = Pose {
+                origin: v.origin,
+                rotation: v.rotation,
+            };
+            record.tracks.push(TrackRecord {
+                id: v.id,
+                state: v.state,
+                age: v.age,
+                hits: v.hits,
+                misses: v.misses,
+                bud: v.observation,
+                pose: pose_record(&pose, &pose.picking_point(self.picking_m)),
+            });
+        }
+    }
+}
+
 /// Assembles frames from their header and buds, counts, and hands complete frames to the
 /// sinks (in input order under the lossless policy, as they complete under live).
 fn sink_stage(
@@ -732,6 +808,7 @@ fn sink_stage(
     let mut ready: BTreeMap<u64, FrameOutput> = BTreeMap::new();
     let mut next = 0u64;
     let b = config.budget;
+    let mut tracking = config.track.enabled.then(|| Tracking::new(config));
     for msg in results {
         let index = match msg {
             ToSink::Header(h) => {
@@ -772,12 +849,19 @@ fn sink_stage(
             if used > b.total_ms {
                 t.misses.total += 1;
             }
+            // Tracked in the order the sinks get the frames.
+            let mut deliver = |mut out: FrameOutput, t: &mut Tally| {
+                if let Some(tr) = tracking.as_mut() {
+                    tr.track(&mut out.record);
+                }
+                emit(&mut sinks, &out, t, stop);
+            };
             match policy {
-                Policy::Live => emit(&mut sinks, &out, &mut t, stop),
+                Policy::Live => deliver(out, &mut t),
                 Policy::Lossless => {
                     ready.insert(index, out);
                     while let Some(out) = ready.remove(&next) {
-                        emit(&mut sinks, &out, &mut t, stop);
+                        deliver(out, &mut t);
                         next += 1;
                     }
                 }
@@ -785,7 +869,10 @@ fn sink_stage(
         }
     }
     // Anything still held (a gap cannot happen without drops, but never lose a frame).
-    for out in std::mem::take(&mut ready).into_values() {
+    for mut out in std::mem::take(&mut ready).into_values() {
+        if let Some(tr) = tracking.as_mut() {
+            tr.track(&mut out.record);
+        }
         emit(&mut sinks, &out, &mut t, stop);
     }
     for s in sinks.iter_mut().flatten() {
@@ -820,6 +907,7 @@ fn assemble(p: Pending, names: &[String], config: &Config, t: &mut Tally) -> Fra
         if let (Some(pose), Some(tf)) = (&rec.pose, &config.output.camera_to_base) {
             rec.pose = Some(to_base(pose, tf));
         }
+        rec.target = rec.pose.is_some();
         t.buds += 1;
         t.bud_errors += u64::from(r.reached == Reached::Panicked);
         t.poses += u64::from(rec.pose.is_some());

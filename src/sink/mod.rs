@@ -128,6 +128,8 @@ mod tests {
             confidence: None,
             rejected: None,
             evidence: None,
+            track_id: None,
+            target: false,
             times_ms: BudTimes::default(),
         };
         FrameOutput {
@@ -135,6 +137,7 @@ mod tests {
                 schema: SCHEMA,
                 index: 0,
                 seq: 7,
+                capture_unix_ns: 1,
                 depth_timestamp_ms: 1.0,
                 color_timestamp_ms: Some(1.0),
                 frame: "camera",
@@ -142,6 +145,7 @@ mod tests {
                 recording: None,
                 error: None,
                 buds: vec![bud; buds],
+                tracks: vec![],
                 times_ms: FrameTimes::default(),
             },
             color: None,

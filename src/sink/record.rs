@@ -21,6 +21,10 @@ pub struct FrameRecord {
     pub index: u64,
     /// The frame's sequence number in its recording or stream.
     pub seq: u64,
+    /// The host's wall-clock time when the pipeline read the frame, ns since the Unix epoch:
+    /// the clock an arm controller matches its joint states on (a timing field: differs from
+    /// run to run).
+    pub capture_unix_ns: u64,
     /// Depth timestamp, ms (device clock).
     pub depth_timestamp_ms: f64,
     /// Colour timestamp, ms, when there is colour.
@@ -37,14 +41,23 @@ pub struct FrameRecord {
     pub error: Option<String>,
     /// The buds, in detection order (score, high first).
     pub buds: Vec<BudRecord>,
+    /// Every track the frame leaves (`[track]`), by id: the confirmed ones seen in this
+    /// frame are the picking targets; empty when tracking is off or the frame came out of
+    /// order.
+    pub tracks: Vec<TrackRecord>,
     /// Stage times of the frame, ms (timing fields: differ from run to run).
     pub times_ms: FrameTimes,
 }
 
 impl FrameRecord {
-    /// Buds with a pose (the targets).
+    /// Buds with a pose.
     pub fn poses(&self) -> usize {
         self.buds.iter().filter(|b| b.pose.is_some()).count()
+    }
+
+    /// Buds that are picking targets.
+    pub fn targets(&self) -> usize {
+        self.buds.iter().filter(|b| b.target).count()
     }
 }
 
@@ -104,6 +117,11 @@ pub struct BudRecord {
     pub rejected: Option<String>,
     /// What the verification measured, when a pose was fitted.
     pub evidence: Option<crate::pose::verify::Evidence>,
+    /// The track the bud's pose joined (`tracks[].id`); null without a pose, or when
+    /// tracking is off.
+    pub track_id: Option<u64>,
+    /// A picking target: a verified pose, and (with tracking on) on a confirmed track.
+    pub target: bool,
     /// Stage times of the bud, ms (timing fields).
     pub times_ms: BudTimes,
 }
@@ -119,6 +137,26 @@ pub struct PoseRecord {
     pub rotation: [[f64; 3]; 3],
     /// Picking point on the stem below the origin, metres.
     pub picking_point: [f64; 3],
+}
+
+/// A bud tracked across frames, in the record's frame.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TrackRecord {
+    /// Stable id, never reused in a run.
+    pub id: u64,
+    /// `tentative` (not a target yet), `confirmed` (seen in this frame: a target), `lost`
+    /// (not seen in this frame, kept a few frames).
+    pub state: crate::track::TrackState,
+    /// Frames since the track began.
+    pub age: u32,
+    /// Observations so far.
+    pub hits: u32,
+    /// Frames in a row without an observation.
+    pub misses: u32,
+    /// Index in `buds` of the bud that joined the track this frame.
+    pub bud: Option<usize>,
+    /// The pose fused over the track's recent observations (outliers left out).
+    pub pose: PoseRecord,
 }
 
 /// Bud-level times, milliseconds.
