@@ -286,8 +286,9 @@ impl Transform {
         self.matrix() * p + nalgebra::Vector3::from(self.translation)
     }
 
-    /// Checks that the rotation is proper (orthonormal, det +1, to 1e-4) and all is finite.
-    pub fn validate(&self, name: &str) -> Result<(), String> {
+    /// Checks that the rotation is proper (orthonormal, det +1, to 1e-4) and all is finite;
+    /// the error says what is wrong with `rotation`.
+    pub fn validate(&self) -> Result<(), String> {
         let m = self.matrix();
         let finite = m
             .iter()
@@ -298,7 +299,7 @@ impl Transform {
             .max();
         if !finite || ortho > 1e-4 || (m.determinant() - 1.0).abs() > 1e-4 {
             return Err(format!(
-                "{name}.rotation is not a proper rotation (|R R^T - I| = {ortho:.2e}, det = {:.4})",
+                "not a proper rotation (|R R^T - I| = {ortho:.2e}, det = {:.4})",
                 m.determinant()
             ));
         }
@@ -340,13 +341,13 @@ pub enum ConfigError {
         /// What the parser says, with line and key.
         message: String,
     },
-    /// A value out of its range.
-    #[error("{path}: {message}")]
+    /// Values out of their ranges.
+    #[error("{path}: {errors}")]
     Invalid {
         /// The file.
         path: PathBuf,
-        /// The field and the problem.
-        message: String,
+        /// Each bad field and its problem.
+        errors: ParamErrors,
     },
 }
 
@@ -381,9 +382,9 @@ impl Config {
                 path: place,
                 message,
             },
-            ConfigError::Invalid { message, .. } => ConfigError::Invalid {
+            ConfigError::Invalid { errors, .. } => ConfigError::Invalid {
                 path: place,
-                message,
+                errors,
             },
             other => other,
         })
@@ -425,15 +426,15 @@ impl Config {
             Config::deserialize(toml::Value::Table(table))
         }
         .map_err(|e| parse_error(e.to_string().trim_end().to_string()))?;
-        config.validate().map_err(|message| ConfigError::Invalid {
+        config.validate().map_err(|errors| ConfigError::Invalid {
             path: PathBuf::new(),
-            message,
+            errors,
         })?;
         Ok(config)
     }
 
-    /// Checks every section; the message names each bad field.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks every section; the error names each bad field.
+    pub fn validate(&self) -> Result<(), ParamErrors> {
         let mut bad = ParamErrors::default();
         self.detect.check_ranges(&mut bad);
         for r in [
@@ -453,22 +454,17 @@ impl Config {
                 .map(|e| e.0)
                 .unwrap_or_default(),
         );
-        let mut bad: Vec<String> = bad.0.iter().map(|e| e.to_string()).collect();
         for (i, spec) in self.output.sinks.iter().enumerate() {
             if let Err(e) = spec.parse::<crate::sink::OutputSpec>() {
-                bad.push(format!("output.sinks[{i}]: {e}"));
+                bad.push("output", "sinks", format!("[{i}] {e}"));
             }
         }
         if let Some(t) = &self.output.camera_to_base
-            && let Err(e) = t.validate("output.camera_to_base")
+            && let Err(e) = t.validate()
         {
-            bad.push(e);
+            bad.push("output", "camera_to_base.rotation", e);
         }
-        if bad.is_empty() {
-            Ok(())
-        } else {
-            Err(bad.join("; "))
-        }
+        bad.into_result()
     }
 
     /// World-up in the camera frame for the stem prior: the base's +Z when the hand-eye

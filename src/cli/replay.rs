@@ -149,7 +149,7 @@ fn stop_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
 impl ReplayArgs {
     fn setup(&self) -> anyhow::Result<(Config, Box<dyn Detect>, Option<SceneTruth>)> {
         let config = load_config(self.config.as_deref(), &self.set)?;
-        config.validate().map_err(anyhow::Error::msg)?;
+        config.validate()?;
         let gt = self.recording.join("gt.json");
         let truth = if gt.is_file() {
             Some(SceneTruth::load(&gt).map_err(anyhow::Error::msg)?)
