@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Reruns the commands behind the figures of docs/measurements.md and keeps their output.
 #
-#   tools/measure.sh [service|pose|replay|extract|scene|verify|detect ..]   # none: all areas
+#   tools/measure.sh [service|pose|replay|track|extract|scene|verify|detect ..]   # none: all areas
 #
 # Environment: TEABUD (default target/release/teabud, built with `cargo build --release
 # --locked` when missing), OUT (default target/teabud-measure: one log per figure, and the
@@ -81,6 +81,15 @@ replay() {
     done
 }
 
+# Tracking needs recordings long enough for tracks to matter: 30 frames, the camera moving.
+track() {
+    for s in 3001 3002 3003 3004 3005; do
+        [ -f "$WORK/track$s/gt.json" ] || "$TEABUD" synth scene "$WORK/track$s" --frames 30 --seed "$s" >/dev/null
+        run "track-$s" "$TEABUD" eval-replay "$WORK/track$s" --json
+        run "track-truth-$s" "$TEABUD" eval-replay "$WORK/track$s" --json --detector truth
+    done
+}
+
 extract() {
     run extract-1mm "$TEABUD" eval-extract --scenes 500 --seed 1
     run extract-1mm-truth-box "$TEABUD" eval-extract --scenes 500 --seed 1 --truth-box
@@ -105,12 +114,12 @@ detect() {
 }
 
 areas=("$@")
-[ ${#areas[@]} -gt 0 ] || areas=(service pose replay extract scene verify detect)
+[ ${#areas[@]} -gt 0 ] || areas=(service pose replay track extract scene verify detect)
 for a in "${areas[@]}"; do
     case $a in
-        service | pose | replay | extract | verify | detect) "$a" ;;
+        service | pose | replay | track | extract | verify | detect) "$a" ;;
         scene) scene_area ;;
-        *) echo "measure.sh: unknown area '$a' (service, pose, replay, extract, scene, verify, detect)" >&2; exit 2 ;;
+        *) echo "measure.sh: unknown area '$a' (service, pose, replay, track, extract, scene, verify, detect)" >&2; exit 2 ;;
     esac
 done
 echo "logs in $OUT"

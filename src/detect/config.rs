@@ -2,7 +2,8 @@
 
 use std::path::PathBuf;
 
-use super::decode::{DecodeParams, MAX_DETECTIONS};
+/// Most detections per frame that the decoder keeps (ultralytics' `max_det`).
+pub const MAX_DETECTIONS: usize = 300;
 
 crate::section! {
     /// The detector: the ONNX model and the decoding of its output.
@@ -27,17 +28,5 @@ crate::section! {
         /// frame while the pipeline is behind (a frame waiting for detection, or buds for a
         /// worker): the summary's `hurried`.
         pub mirror: bool = true;
-    }
-}
-
-impl DetectConfig {
-    /// The decoder's settings.
-    pub fn decode(&self) -> DecodeParams {
-        DecodeParams {
-            confidence: self.confidence,
-            iou: self.iou,
-            max_detections: self.max_detections,
-            mirror: self.mirror,
-        }
     }
 }

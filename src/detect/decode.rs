@@ -14,8 +14,9 @@
 
 use serde::Serialize;
 
-/// Most detections kept per image (ultralytics' `max_det`).
-pub const MAX_DETECTIONS: usize = 300;
+use super::config::DetectConfig;
+pub use super::config::MAX_DETECTIONS;
+
 /// Most candidates entering NMS (ultralytics' `max_nms`).
 pub const MAX_NMS: usize = 30_000;
 /// The class offset of class-aware NMS (ultralytics' `max_wh`).
@@ -123,7 +124,19 @@ pub struct DecodeParams {
 impl Default for DecodeParams {
     /// The `[detect]` section's defaults.
     fn default() -> Self {
-        super::DetectConfig::default().decode()
+        DetectConfig::default().decode()
+    }
+}
+
+impl DetectConfig {
+    /// The decoder's settings.
+    pub fn decode(&self) -> DecodeParams {
+        DecodeParams {
+            confidence: self.confidence,
+            iou: self.iou,
+            max_detections: self.max_detections,
+            mirror: self.mirror,
+        }
     }
 }
 
