@@ -1121,3 +1121,87 @@ fn the_watchdog_is_fed_while_no_frame_comes() {
     // Fed every 0.1 s for about 3 s of which at most two moments carry a frame.
     assert!(pings >= 10, "{pings} watchdog pings");
 }
+
+/// Tracking on a recording with the camera moving about 10 mm a frame (true boxes): every
+/// true bud keeps one track id, a bud is a target only once its track is confirmed (its third
+/// observation), the fused poses are correct at least as often as the single-frame ones on the
+/// same buds, and with tracking off every verified pose is a target and no track is kept.
+#[test]
+fn tracks_keep_their_ids_across_a_moving_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec");
+    let r = rec.to_str().unwrap();
+    let o = teabud(&["synth", "scene", r, "--frames", "8", "--seed", "41"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v = json(&teabud(&[
+        "eval-replay",
+        r,
+        "--detector",
+        "truth",
+        "--json",
+    ]));
+    let t = &v["tracking"];
+    assert!(t["true_buds"].as_u64().unwrap() >= 10, "{t}");
+    assert_eq!(t["id_switches"], 0, "{t}");
+    assert!(
+        t["fused_correct_rate"].as_f64().unwrap() >= t["single_correct_rate"].as_f64().unwrap(),
+        "{t}"
+    );
+    let records = |extra: &[&str]| -> Vec<serde_json::Value> {
+        let mut args = vec!["replay", r, "--detector", "truth", "--quiet"];
+        args.extend_from_slice(extra);
+        let o = teabud(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8(o.stdout)
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let tracked = records(&[]);
+    assert_eq!(tracked.len(), 8);
+    for (k, f) in tracked.iter().enumerate() {
+        let tracks = f["tracks"].as_array().unwrap();
+        assert!(!tracks.is_empty(), "frame {k}");
+        for b in f["buds"].as_array().unwrap() {
+            let track = tracks.iter().find(|t| t["id"] == b["track_id"]);
+            assert_eq!(
+                b["track_id"].is_null(),
+                b["pose"].is_null(),
+                "frame {k}: {b}"
+            );
+            let confirmed = track.is_some_and(|t| t["state"] == "confirmed");
+            assert_eq!(b["target"].as_bool().unwrap(), confirmed, "frame {k}: {b}");
+            if k < 2 {
+                assert!(
+                    !confirmed,
+                    "frame {k}: confirmed before its third observation"
+                );
+            }
+        }
+        assert!(f["capture_unix_ns"].as_u64().unwrap() > 1_600_000_000_000_000_000);
+    }
+    assert!(
+        tracked[7]["buds"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|b| b["target"] == true)
+    );
+    for f in records(&["--track-enabled", "false"]) {
+        assert!(f["tracks"].as_array().unwrap().is_empty());
+        for b in f["buds"].as_array().unwrap() {
+            assert_eq!(b["target"].as_bool().unwrap(), !b["pose"].is_null(), "{b}");
+        }
+    }
+    let off = json(&teabud(&[
+        "eval-replay",
+        r,
+        "--detector",
+        "truth",
+        "--json",
+        "--track-enabled",
+        "false",
+    ]));
+    assert!(off["tracking"].is_null());
+}
