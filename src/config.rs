@@ -46,6 +46,8 @@ pub struct Config {
     pub pipeline: PipelineConfig,
     /// Where poses go and in which frame.
     pub output: OutputConfig,
+    /// ROS 2 output: DDS domain, frame ids, network.
+    pub ros2: crate::sink::ros2::Ros2Config,
     /// What `teabud run` reads.
     pub source: SourceConfig,
     /// The live RealSense camera (`[source] input = "camera"`, `teabud record`).
@@ -72,7 +74,7 @@ fn info<S: Section>() -> SectionInfo {
 }
 
 /// Every section, in the order of [`Config`] and of the file.
-pub fn sections() -> [SectionInfo; 10] {
+pub fn sections() -> [SectionInfo; 11] {
     [
         info::<DetectConfig>(),
         info::<ExtractParams>(),
@@ -82,6 +84,7 @@ pub fn sections() -> [SectionInfo; 10] {
         info::<BudgetConfig>(),
         info::<PipelineConfig>(),
         info::<OutputConfig>(),
+        info::<crate::sink::ros2::Ros2Config>(),
         info::<SourceConfig>(),
         info::<CameraConfig>(),
     ]
@@ -311,7 +314,8 @@ crate::section! {
     /// Where teabud run sends poses, and in which frame.
     pub struct OutputConfig("output") {
         /// Sinks of teabud run: "jsonl:-" (stdout), "jsonl:PATH", "udp:HOST:PORT" (one JSON
-        /// datagram per frame, for the arm controller). teabud replay takes --output instead.
+        /// datagram per frame, for the arm controller), "ros2:TOPIC" (ROS 2 messages,
+        /// [ros2]). teabud replay takes --output instead.
         pub sinks: Vec<String> = vec!["jsonl:-".into()];
         /// Camera-to-robot-base transform (hand-eye calibration), p_base = R p_camera + t.
         /// When set, poses and picking points are reported in the base frame, and world-up
@@ -442,6 +446,7 @@ impl Config {
             self.pose.params(std::time::Duration::ZERO).validate(),
             self.verify.validate(),
             self.track.validate(),
+            self.ros2.validate(),
         ] {
             bad.0.extend(r.err().map(|e| e.0).unwrap_or_default());
         }
@@ -454,6 +459,17 @@ impl Config {
                 .map(|e| e.0)
                 .unwrap_or_default(),
         );
+        if self.extract.max_points < self.pose.n + 1 {
+            bad.push(
+                "extract",
+                "max_points",
+                format!(
+                    "{} (the pose search needs at least pose.n + 1 = {})",
+                    self.extract.max_points,
+                    self.pose.n + 1
+                ),
+            );
+        }
         for (i, spec) in self.output.sinks.iter().enumerate() {
             if let Err(e) = spec.parse::<crate::sink::OutputSpec>() {
                 bad.push("output", "sinks", format!("[{i}] {e}"));

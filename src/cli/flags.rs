@@ -10,7 +10,7 @@ use teabud::params::render_value;
 /// Which fields become flags, and how they are named.
 #[derive(Debug, Clone, Copy)]
 struct Rendering {
-    /// `--pose-max-points` (true) or `--max-points` (false).
+    /// `--pose-picking-mm` (true) or `--picking-mm` (false).
     prefixed: bool,
     /// Only this section's fields.
     only: Option<&'static str>,

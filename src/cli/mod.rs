@@ -99,9 +99,13 @@ pub struct PoseArgs {
     /// lossless replay), so the result is the same on any machine.
     #[arg(long = "budget-ms")]
     budget_ms: Option<f64>,
-    /// Voxel cell "X,Y,Z" in metres.
+    /// Voxel cell "X,Y,Z" in metres (`[extract] voxel_cell` in the service).
     #[arg(long, default_value = "0.002,0.002,0.001", value_parser = parse_vec3)]
     voxel: [f32; 3],
+    /// Most points handed to the search: the grid grows until the cloud fits (`[extract]
+    /// max_points` in the service).
+    #[arg(long = "max-points", default_value_t = teabud::cloud::extract::ExtractParams::default().max_points)]
+    max_points: usize,
     /// World-up in the camera frame "x,y,z" (prior for telling the stem from the bud);
     /// "0,0,0" for none. Given, it counts as measured (`--up-prior` leans towards it); left
     /// out, `[pose] up` (image-up) is a guess and Z is not leant.
@@ -132,6 +136,7 @@ impl PoseArgs {
         let mut p = PoseParams {
             method,
             voxel_cell: self.voxel,
+            max_points: self.max_points,
             viewpoint: self.viewpoint.map(|c| c as f64),
             ..config.pose.params(budget)
         };
@@ -180,10 +185,17 @@ pub fn check_noise(noise: f64) -> anyhow::Result<()> {
 pub fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     // Logs (tracing) to stderr; RUST_LOG=teabud=debug shows spans per stage and every drop.
+    // The DDS library's warnings are about its own discovery bookkeeping (a peer without a
+    // locator yet), and its socket layer's one error is on leaving, at shutdown, a multicast
+    // group a loopback-only participant never joined: only its other errors by default
+    // (RUST_LOG=rustdds=warn for everything).
     tracing_subscriber::fmt()
         .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+                tracing_subscriber::EnvFilter::new(
+                    "warn,rustdds=error,rustdds::network::udp_listener=off",
+                )
+            }),
         )
         .with_writer(std::io::stderr)
         .init();

@@ -60,7 +60,8 @@ pub struct ReplayArgs {
 pub struct ReplayCmd {
     #[command(flatten)]
     args: ReplayArgs,
-    /// Where poses go (repeatable): `jsonl:-` (stdout), `jsonl:PATH`, `udp:HOST:PORT`.
+    /// Where poses go (repeatable): `jsonl:-` (stdout), `jsonl:PATH`, `udp:HOST:PORT`,
+    /// `ros2:TOPIC` (docs/ros2.md).
     #[arg(long = "output", default_value = "jsonl:-")]
     outputs: Vec<String>,
     /// Pace the recording at its timestamps under the live policy (frames that arrive while
@@ -191,7 +192,7 @@ impl ReplayCmd {
         let (config, detect, _) = self.args.setup()?;
         let mut sinks: Vec<Box<dyn Sink>> = Vec::new();
         for o in &self.outputs {
-            sinks.push(o.parse::<OutputSpec>()?.open()?);
+            sinks.push(o.parse::<OutputSpec>()?.open(&config.ros2)?);
         }
         if let Some(dir) = &self.annotate {
             sinks.push(Box::new(Annotate::new(dir)?));
@@ -239,7 +240,7 @@ impl RunCmd {
         let detect = model_detect(&config)?;
         let mut sinks: Vec<Box<dyn Sink>> = Vec::new();
         for o in &config.output.sinks {
-            sinks.push(o.parse::<OutputSpec>()?.open()?);
+            sinks.push(o.parse::<OutputSpec>()?.open(&config.ros2)?);
         }
         // A recording is paced at its timestamps; the camera paces itself.
         let live = config.source.input == teabud::config::SourceInput::Camera;

@@ -105,9 +105,11 @@ crate::section! {
         pub dbscan_min_points: usize = 6, in 1..=usize::MAX;
         /// Grow radius_m and dbscan_eps_m in proportion to depth beyond 0.35 m.
         pub scale_with_depth: bool = true;
-        /// Voxel filter cell (x, y, z), metres: the paper's 2 x 2 x 1 mm.
+        /// Voxel filter cell (x, y, z), metres: the paper's 2 x 2 x 1 mm. The pose stage
+        /// grids its (denoised) cloud on the same cell.
         pub voxel_cell: [f32; 3] = PAPER_CELL, in Positive;
-        /// Most points handed to the pose stage: the voxel grid grows until the cloud fits.
+        /// Most points handed to the pose stage and its search: the voxel grid grows until the
+        /// cloud fits.
         pub max_points: usize = PAPER_CAP, in 4..=usize::MAX;
         /// Fewest points a usable bud cloud has after the voxel filter.
         pub min_points: usize = 30;

@@ -570,9 +570,13 @@ impl<'a> Worker<'a> {
                     }
                     Policy::Lossless => LOSSLESS_POSE_BUDGET,
                 };
+                // The pose stage's grid and cap are extraction's: after its denoising (which
+                // moves points along their rays) the cloud is gridded again on the same cell.
                 let params = crate::pose::PoseParams {
                     up: ctx.up,
                     up_measured: ctx.up_measured,
+                    voxel_cell: config.extract.voxel_cell,
+                    max_points: config.extract.max_points,
                     ..config.pose.params(budget)
                 };
                 match self.estimator.estimate(&self.cloud, &params) {

@@ -6,7 +6,7 @@ use std::time::Duration;
 use super::init::Init;
 use super::refine::Refine;
 use super::{Denoise, Method, PoseParams};
-use crate::cloud::voxel::PAPER_CAP;
+use crate::cloud::voxel::{PAPER_CAP, PAPER_CELL};
 
 /// The pose budget of a live bud, ms: the default of `[budget] pose_ms`.
 pub const DEFAULT_BUDGET_MS: f64 = 20.0;
@@ -30,8 +30,6 @@ crate::section! {
         pub k: usize = 8;
         /// The iteration limit T per bud (loss evaluations over all starts).
         pub max_iterations: usize = 20_000;
-        /// Most points handed to the search (the voxel grid grows until the cloud fits).
-        pub max_points: usize = PAPER_CAP;
         /// Start of the search: hypotheses, geodesic, tips, axis, multi, or the paper's:
         /// paper (equal spacing in point order), paper-axis (equal spacing along the
         /// principal axis).
@@ -86,9 +84,10 @@ crate::section! {
 }
 
 impl PoseConfig {
-    /// The estimator's parameters, with `budget` as its time budget (the voxel cell, the
-    /// viewpoint, whether up is measured and the clock take their defaults: the caller sets
-    /// them).
+    /// The estimator's parameters, with `budget` as its time budget. The voxel grid and cap
+    /// (the paper's, as `[extract]`'s defaults), the viewpoint, whether up is measured and the
+    /// clock take their defaults: the caller sets them (the pipeline the grid and cap of
+    /// `[extract]`, so that one knob sets each).
     pub fn params(&self, budget: Duration) -> PoseParams {
         PoseParams {
             method: self.method,
@@ -103,8 +102,8 @@ impl PoseConfig {
             k: self.k,
             max_iterations: self.max_iterations,
             budget,
-            voxel_cell: crate::cloud::voxel::PAPER_CELL,
-            max_points: self.max_points,
+            voxel_cell: PAPER_CELL,
+            max_points: PAPER_CAP,
             init: self.init,
             refine: self.refine,
             picking_distance: self.picking_mm / 1e3,
