@@ -314,8 +314,8 @@ crate::section! {
     /// Where teabud run sends poses, and in which frame.
     pub struct OutputConfig("output") {
         /// Sinks of teabud run: "jsonl:-" (stdout), "jsonl:PATH", "udp:HOST:PORT" (one JSON
-        /// datagram per frame, for the arm controller), "ros2:TOPIC" (ROS 2 messages,
-        /// [ros2]). teabud replay takes --output instead.
+        /// datagram per frame, for the arm controller), "ros2:TOPIC" (ROS 2 messages, the
+        /// ros2 section). teabud replay takes --output instead.
         pub sinks: Vec<String> = vec!["jsonl:-".into()];
         /// Camera-to-robot-base transform (hand-eye calibration), p_base = R p_camera + t.
         /// When set, poses and picking points are reported in the base frame, and world-up
@@ -440,8 +440,8 @@ impl Config {
     /// Checks every section; the error names each bad field.
     pub fn validate(&self) -> Result<(), ParamErrors> {
         let mut bad = ParamErrors::default();
-        self.detect.check_ranges(&mut bad);
         for r in [
+            self.detect.validate(),
             self.extract.validate(),
             self.pose.params(std::time::Duration::ZERO).validate(),
             self.verify.validate(),

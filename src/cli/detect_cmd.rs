@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use teabud::detect::{DecodeParams, Detections, Detector, Model};
+use teabud::detect::{Backend, DecodeParams, Detections, Detector, Inference, Model};
 use teabud::source::image::{read_rgb_image, write_rgb_png};
 
 use teabud::sink::draw::Canvas;
@@ -39,15 +39,48 @@ pub struct DetectCmd {
     /// inference alone and of the whole detection (letterbox, inference, decoding).
     #[arg(long, default_value_t = 0)]
     repeat: usize,
-    /// Threads of one inference (needs a build with `--features multithread`).
+    /// Threads of one inference (tract: a build with `--features multithread`).
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    #[command(flatten)]
+    backend: BackendArgs,
     /// Write the raw model output here (little-endian f32), for cross-checks.
     #[arg(long = "raw-output", hide = true)]
     raw_output: Option<PathBuf>,
     /// Write the network input tensor here (little-endian f32), for cross-checks.
     #[arg(long = "raw-input", hide = true)]
     raw_input: Option<PathBuf>,
+}
+
+/// What runs the model (`[detect] backend` and its `onnxruntime_*` fields in the service).
+#[derive(Args)]
+pub struct BackendArgs {
+    /// tract (built in) or onnxruntime (a build with `--features onnxruntime`).
+    #[arg(long, value_enum, default_value_t = Inference::default().backend)]
+    pub backend: Backend,
+    /// onnxruntime's shared library [default: $ORT_DYLIB_PATH, else libonnxruntime.so on the
+    /// loader's search path].
+    #[arg(long = "onnxruntime-library")]
+    pub library: Option<PathBuf>,
+    /// onnxruntime's execution providers in order of preference: cpu, cuda, tensorrt.
+    #[arg(
+        long = "onnxruntime-providers",
+        value_delimiter = ',',
+        default_value = "cpu"
+    )]
+    pub providers: Vec<String>,
+}
+
+impl BackendArgs {
+    /// The inference settings, `threads` per inference.
+    pub fn inference(&self, threads: usize) -> Inference {
+        Inference {
+            backend: self.backend,
+            library: self.library.clone().unwrap_or_default(),
+            providers: self.providers.clone(),
+            threads,
+        }
+    }
 }
 
 /// ultralytics' default confidence threshold (`conf_thres`), for a single view.
@@ -72,8 +105,15 @@ impl DetectCmd {
                 Some(v.map(|x| x as u32))
             }
         };
-        set_threads(self.threads)?;
-        let model = Model::load(&self.model, size, None)?;
+        if self.backend.backend == Backend::Tract {
+            set_threads(self.threads)?;
+        }
+        let model = Model::load_with(
+            &self.model,
+            size,
+            None,
+            &self.backend.inference(self.threads),
+        )?;
         let (w, h, rgb) = read_rgb_image(&self.image)?;
         let mut detector = Detector::new(model);
         let params = DecodeParams {
@@ -109,6 +149,7 @@ impl DetectCmd {
             }
             let q = |v: &[f64], p| teabud::eval::percentile(v, p);
             serde_json::json!({"runs": self.repeat, "threads": self.threads,
+                "backend": detector.model().backend(),
                 "inference_ms_median": q(&infer, 0.5), "inference_ms_p90": q(&infer, 0.9),
                 "detect_ms_median": q(&full, 0.5), "detect_ms_p90": q(&full, 0.9)})
         });

@@ -37,6 +37,8 @@ pub struct EvalDetectCmd {
     /// Print JSON: {"all": {...}, "per_class": [...], "agnostic": {...}}.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    backend: super::detect_cmd::BackendArgs,
 }
 
 /// The image files of `dir`, sorted by name.
@@ -76,7 +78,7 @@ impl EvalDetectCmd {
                 Some(v.map(|x| x as u32))
             }
         };
-        let model = Model::load(&self.model, size, None)?;
+        let model = Model::load_with(&self.model, size, None, &self.backend.inference(1))?;
         let names = model.names().to_vec();
         let mut detector = Detector::new(model);
         let params = DecodeParams {

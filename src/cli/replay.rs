@@ -179,8 +179,13 @@ impl ReplayArgs {
 
 fn model_detect(config: &Config) -> anyhow::Result<Box<dyn Detect>> {
     let names = (!config.detect.class_names.is_empty()).then_some(&config.detect.class_names[..]);
-    let model = Model::load(&config.detect.model, None, names)
-        .with_context(|| "loading the detector (detect.model)")?;
+    let model = Model::load_with(
+        &config.detect.model,
+        None,
+        names,
+        &config.detect.inference(),
+    )
+    .with_context(|| "loading the detector (detect.model)")?;
     Ok(Box::new(ModelDetect::new(
         Detector::new(model),
         config.detect.decode(),

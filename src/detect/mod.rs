@@ -1,4 +1,5 @@
-//! Detection: ultralytics YOLO ONNX models (YOLOv5 and YOLOv8/11 layouts) run with tract;
+//! Detection: ultralytics YOLO ONNX models (YOLOv5 and YOLOv8/11 layouts) run with tract or
+//! onnxruntime;
 //! YOLOv5's letterbox; decoding with ultralytics' NMS semantics; boxes mapped back to the
 //! image; mirror test-time augmentation. The letterbox, the decoding and the fusion are
 //! pure.
@@ -8,10 +9,12 @@ pub mod decode;
 pub mod letterbox;
 pub mod metrics;
 pub mod model;
+#[cfg(feature = "onnxruntime")]
+pub mod ort;
 pub mod stage;
 pub mod tta;
 
-pub use config::DetectConfig;
+pub use config::{Backend, DetectConfig, Inference};
 pub use decode::{DecodeParams, Decoder, Detection, Detections, Layout, OutputShape};
 pub use letterbox::Letterbox;
 pub use model::{Model, ModelError};

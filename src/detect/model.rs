@@ -1,10 +1,12 @@
-//! ONNX models run with tract: loaded once with a fixed input shape, optimised, planned.
+//! ONNX models: loaded once with a fixed input shape, checked and optimised by tract, then
+//! run by tract (planned) or by onnxruntime ([`super::config::Backend`]).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use tract_onnx::prelude::*;
 
+use super::config::{Backend, Inference};
 use super::decode::{OutputShape, ShapeError, parse_names};
 
 /// A model that cannot be used, naming the file.
@@ -37,15 +39,30 @@ pub enum ModelError {
     /// Inference failed.
     #[error("inference failed: {0}")]
     Run(String),
+    /// The onnxruntime backend asked of a build without it.
+    #[error("{path}: this build has no onnxruntime backend (cargo feature `onnxruntime`)")]
+    NoOnnxruntime {
+        /// The file.
+        path: PathBuf,
+    },
 }
 
 type Plan = Arc<TypedRunnableModel>;
 
-/// A YOLO model ready to run. A clone shares the planned model (an `Arc`): cheap, and it
-/// runs on another thread while the original runs.
+/// What runs a loaded model.
+#[derive(Clone)]
+enum Runner {
+    Tract(Plan),
+    #[cfg(feature = "onnxruntime")]
+    Ort(Arc<super::ort::Sessions>),
+}
+
+/// A YOLO model ready to run. A clone shares the planned model or the sessions (an `Arc`):
+/// cheap, and it runs on another thread while the original runs.
 #[derive(Clone)]
 pub struct Model {
-    plan: Plan,
+    runner: Runner,
+    backend: Backend,
     input: [u32; 2],
     shape: OutputShape,
     names: Vec<String>,
@@ -54,6 +71,7 @@ pub struct Model {
 impl std::fmt::Debug for Model {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Model")
+            .field("backend", &self.backend)
             .field("input", &self.input)
             .field("shape", &self.shape)
             .field("names", &self.names)
@@ -70,6 +88,18 @@ impl Model {
         path: impl AsRef<Path>,
         size: Option<[u32; 2]>,
         class_names: Option<&[String]>,
+    ) -> Result<Self, ModelError> {
+        Self::load_with(path, size, class_names, &Inference::default())
+    }
+
+    /// [`Model::load`] run by `inference`'s backend. tract reads and checks the model in
+    /// either case (input, output layout, class names), so both backends accept the same
+    /// files and decode the same way.
+    pub fn load_with(
+        path: impl AsRef<Path>,
+        size: Option<[u32; 2]>,
+        class_names: Option<&[String]>,
+        inference: &Inference,
     ) -> Result<Self, ModelError> {
         let path = path.as_ref();
         let load = |message: String| ModelError::Load {
@@ -134,13 +164,34 @@ impl Model {
         let names = names_meta
             .or_else(|| class_names.map(|n| n.to_vec()))
             .unwrap_or_else(|| (0..shape.classes).map(|c| format!("class{c}")).collect());
-        let plan = typed.into_runnable().map_err(|e| load(format!("{e:#}")))?;
+        let runner = match inference.backend {
+            Backend::Tract => {
+                Runner::Tract(typed.into_runnable().map_err(|e| load(format!("{e:#}")))?)
+            }
+            #[cfg(feature = "onnxruntime")]
+            Backend::Onnxruntime => {
+                drop(typed);
+                let sessions = super::ort::Sessions::load(path, [w, h], inference)
+                    .map_err(|e| load(e.to_string()))?;
+                Runner::Ort(Arc::new(sessions))
+            }
+            #[cfg(not(feature = "onnxruntime"))]
+            Backend::Onnxruntime => {
+                return Err(ModelError::NoOnnxruntime { path: path.into() });
+            }
+        };
         Ok(Self {
-            plan,
+            runner,
+            backend: inference.backend,
             input: [w, h],
             shape,
             names,
         })
+    }
+
+    /// What runs it.
+    pub fn backend(&self) -> Backend {
+        self.backend
     }
 
     /// Input size (width, height).
@@ -160,21 +211,36 @@ impl Model {
 
     /// Runs the model on a `[1, 3, H, W]` tensor (row-major) and returns the raw output.
     pub fn run(&self, input: &[f32], out: &mut Vec<f32>) -> Result<(), ModelError> {
-        let [w, h] = self.input.map(|v| v as usize);
-        let tensor = Tensor::from_shape(&[1, 3, h, w], input)
-            .map_err(|e| ModelError::Run(format!("{e:#}")))?;
-        let result = self
-            .plan
-            .run(tvec!(tensor.into()))
-            .map_err(|e| ModelError::Run(format!("{e:#}")))?;
-        let plain = result[0]
-            .try_as_plain_ram()
-            .map_err(|e| ModelError::Run(format!("{e:#}")))?;
-        let view = plain
-            .as_slice::<f32>()
-            .map_err(|e| ModelError::Run(format!("{e:#}")))?;
-        out.clear();
-        out.extend_from_slice(view);
-        Ok(())
+        match &self.runner {
+            Runner::Tract(plan) => run_tract(plan, self.input, input, out),
+            #[cfg(feature = "onnxruntime")]
+            Runner::Ort(sessions) => sessions
+                .run(input, out)
+                .map_err(|e| ModelError::Run(e.to_string())),
+        }
     }
+}
+
+/// One tract inference of a `[1, 3, h, w]` tensor (`size` is `[w, h]`).
+fn run_tract(
+    plan: &Plan,
+    size: [u32; 2],
+    input: &[f32],
+    out: &mut Vec<f32>,
+) -> Result<(), ModelError> {
+    let [w, h] = size.map(|v| v as usize);
+    let tensor =
+        Tensor::from_shape(&[1, 3, h, w], input).map_err(|e| ModelError::Run(format!("{e:#}")))?;
+    let result = plan
+        .run(tvec!(tensor.into()))
+        .map_err(|e| ModelError::Run(format!("{e:#}")))?;
+    let plain = result[0]
+        .try_as_plain_ram()
+        .map_err(|e| ModelError::Run(format!("{e:#}")))?;
+    let view = plain
+        .as_slice::<f32>()
+        .map_err(|e| ModelError::Run(format!("{e:#}")))?;
+    out.clear();
+    out.extend_from_slice(view);
+    Ok(())
 }

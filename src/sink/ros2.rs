@@ -34,7 +34,7 @@ crate::section! {
         /// header.frame_id of poses in the camera frame (no camera_to_base): the colour
         /// camera's optical frame, as the RealSense ROS driver names it.
         pub camera_frame: String = "camera_color_optical_frame".into();
-        /// header.frame_id of poses in the robot-base frame ([output] camera_to_base set).
+        /// header.frame_id of poses in the robot-base frame (output.camera_to_base set).
         pub base_frame: String = "base_link".into();
         /// IPv4 addresses of the network interfaces DDS announces and sends multicast on,
         /// e.g. ["192.168.10.2"] for the robot's network; ["127.0.0.1"] keeps discovery
