@@ -1,8 +1,7 @@
 //! Detection: ultralytics YOLO ONNX models (YOLOv5 and YOLOv8/11 layouts) run with tract or
-//! onnxruntime;
-//! YOLOv5's letterbox; decoding with ultralytics' NMS semantics; boxes mapped back to the
-//! image; mirror test-time augmentation. The letterbox, the decoding and the fusion are
-//! pure.
+//! onnxruntime; YOLOv5's letterbox; decoding with ultralytics' NMS semantics; boxes mapped
+//! back to the image; mirror test-time augmentation. The letterbox, the decoding and the
+//! fusion are pure.
 
 pub mod config;
 pub mod decode;
