@@ -66,7 +66,7 @@ pub struct BackendArgs {
     #[arg(
         long = "onnxruntime-providers",
         value_delimiter = ',',
-        default_value = "cpu"
+        default_values_t = Inference::default().providers
     )]
     pub providers: Vec<String>,
 }

@@ -62,7 +62,6 @@ enum Runner {
 #[derive(Clone)]
 pub struct Model {
     runner: Runner,
-    backend: Backend,
     input: [u32; 2],
     shape: OutputShape,
     names: Vec<String>,
@@ -71,7 +70,7 @@ pub struct Model {
 impl std::fmt::Debug for Model {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Model")
-            .field("backend", &self.backend)
+            .field("backend", &self.backend())
             .field("input", &self.input)
             .field("shape", &self.shape)
             .field("names", &self.names)
@@ -182,7 +181,6 @@ impl Model {
         };
         Ok(Self {
             runner,
-            backend: inference.backend,
             input: [w, h],
             shape,
             names,
@@ -191,7 +189,11 @@ impl Model {
 
     /// What runs it.
     pub fn backend(&self) -> Backend {
-        self.backend
+        match self.runner {
+            Runner::Tract(_) => Backend::Tract,
+            #[cfg(feature = "onnxruntime")]
+            Runner::Ort(_) => Backend::Onnxruntime,
+        }
     }
 
     /// Input size (width, height).

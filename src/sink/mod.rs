@@ -54,6 +54,12 @@ pub trait Sink: Send {
     }
 }
 
+/// Whether the `n`th error of a best-effort sink is logged: the 1st, 10th, 100th, .., so that
+/// a peer away for hours does not flood the log.
+fn worth_logging(n: u64) -> bool {
+    n > 0 && n == 10u64.pow(n.ilog10())
+}
+
 /// A file sink's error for `path`.
 fn io_error(path: &Path, e: impl std::fmt::Display) -> SinkError {
     SinkError::Io {

@@ -452,7 +452,7 @@ mod dds {
         fn count_error(&mut self, e: impl std::fmt::Debug) {
             self.write_errors += 1;
             let n = self.write_errors;
-            if n == 10u64.pow(n.ilog10()) {
+            if super::super::worth_logging(n) {
                 tracing::warn!(target = %self.target, error = ?e, errors = n, "ROS 2 message not written");
             }
         }

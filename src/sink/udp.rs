@@ -73,8 +73,7 @@ impl Sink for Udp {
         if let Err(e) = self.socket.send_to(&self.buf, self.dest) {
             self.send_errors += 1;
             let n = self.send_errors;
-            // 1, 10, 100, ..: a controller away for hours does not flood the log.
-            if n == 10u64.pow(n.ilog10()) {
+            if super::worth_logging(n) {
                 tracing::warn!(target = %self.target, error = %e, errors = n, "datagram not sent");
             }
         }
