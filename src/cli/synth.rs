@@ -418,6 +418,31 @@ pub struct CloudsCmd {
     /// Most tilt of a shoot's growth axis from world-up, degrees (uniform between the two).
     #[arg(long = "tilt-max-deg", default_value_t = CloudSynthParams::default().tilt_deg.1)]
     tilt_max_deg: f64,
+    /// Lowest camera elevation above the horizon, degrees (90: looking straight down).
+    #[arg(long = "elevation-min-deg", default_value_t = CloudSynthParams::default().elevation_deg.0)]
+    elevation_min_deg: f64,
+    /// Highest camera elevation above the horizon, degrees (uniform between the two).
+    #[arg(long = "elevation-max-deg", default_value_t = CloudSynthParams::default().elevation_deg.1)]
+    elevation_max_deg: f64,
+    /// Least share of a shoot's pixels hidden behind an occluder's straight edge, 0..1.
+    #[arg(long = "occlusion-min", default_value_t = CloudSynthParams::default().occlusion.0)]
+    occlusion_min: f64,
+    /// Most share hidden (uniform between the two; 0 and 0: nothing hidden).
+    #[arg(long = "occlusion-max", default_value_t = CloudSynthParams::default().occlusion.1)]
+    occlusion_max: f64,
+}
+
+/// `(lo, hi)` when `0 <= lo <= hi <= max`, else an error naming the two flags.
+fn range_flags(names: (&str, &str), lo: f64, hi: f64, max: f64) -> anyhow::Result<(f64, f64)> {
+    if lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo <= hi && hi <= max {
+        Ok((lo, hi))
+    } else {
+        anyhow::bail!(
+            "--{} {lo} and --{} {hi}: need 0 <= min <= max <= {max}",
+            names.0,
+            names.1
+        )
+    }
 }
 
 impl SynthCmd {
@@ -434,24 +459,31 @@ impl SynthCmd {
 impl CloudsCmd {
     fn run(self) -> anyhow::Result<ExitCode> {
         super::check_noise(self.noise)?;
-        let tilt = (self.tilt_min_deg, self.tilt_max_deg);
-        if !(tilt.0.is_finite()
-            && tilt.1.is_finite()
-            && 0.0 <= tilt.0
-            && tilt.0 <= tilt.1
-            && tilt.1 <= 90.0)
-        {
-            anyhow::bail!(
-                "--tilt-min-deg {} and --tilt-max-deg {}: need 0 <= min <= max <= 90",
-                tilt.0,
-                tilt.1
-            );
-        }
+        let tilt = range_flags(
+            ("tilt-min-deg", "tilt-max-deg"),
+            self.tilt_min_deg,
+            self.tilt_max_deg,
+            90.0,
+        )?;
+        let elevation = range_flags(
+            ("elevation-min-deg", "elevation-max-deg"),
+            self.elevation_min_deg,
+            self.elevation_max_deg,
+            90.0,
+        )?;
+        let occlusion = range_flags(
+            ("occlusion-min", "occlusion-max"),
+            self.occlusion_min,
+            self.occlusion_max,
+            0.9,
+        )?;
         std::fs::create_dir_all(&self.out)
             .with_context(|| format!("creating {}", self.out.display()))?;
         let params = CloudSynthParams {
             noise_mm: self.noise,
             tilt_deg: tilt,
+            elevation_deg: elevation,
+            occlusion,
             ..Default::default()
         };
         let mut gt = GroundTruth {

@@ -15,6 +15,8 @@ pub struct RayMedian {
     keyed: Vec<(u64, u32)>,
     rays: Vec<[f32; 3]>,
     window: Vec<f32>,
+    /// Per cell: its run of `keyed` and the median range of its first ray.
+    cells: Vec<(u32, u32, f32)>,
     cell: f32,
 }
 
@@ -76,25 +78,36 @@ impl RayMedian {
         (((ia + da + BIAS) as u64) << 32) | ((ib + db + BIAS) as u64 & 0xFFFF_FFFF)
     }
 
-    /// The median range of the rays within `radius` (laterally) and `gate` (in range) of
-    /// ray `i` (itself included).
-    fn median_range(&mut self, i: usize, radius: f32, gate: f32) -> f32 {
-        let r = self.rays[i];
-        let reach2 = (radius / r[2]) * (radius / r[2]);
-        // The three key ranges (rows of cells) around the ray.
+    /// The three runs of `keyed` (rows of cells) around the cell of ray `r`: every ray that
+    /// can lie within the radius of a ray in that cell. The same for every ray of one cell.
+    fn spans(&self, r: &[f32; 3]) -> [(usize, usize); 3] {
         let mut spans = [(0usize, 0usize); 3];
         for (s, da) in spans.iter_mut().zip(-1..=1) {
-            let (k0, k1) = (self.key_of(&r, da, -1), self.key_of(&r, da, 1));
+            let (k0, k1) = (self.key_of(r, da, -1), self.key_of(r, da, 1));
             let lo = self.keyed.partition_point(|e| e.0 < k0);
             let hi = lo + self.keyed[lo..].partition_point(|e| e.0 <= k1);
             *s = (lo, hi);
         }
+        spans
+    }
+
+    /// The median range of the rays within `radius` (laterally) and `gate` (in range) of
+    /// ray `i` (itself included), among the candidates in `spans` (see [`Self::spans`]).
+    fn median_range(
+        &mut self,
+        i: usize,
+        spans: &[(usize, usize); 3],
+        radius: f32,
+        gate: f32,
+    ) -> f32 {
+        let r = self.rays[i];
+        let reach2 = (radius / r[2]) * (radius / r[2]);
         // Near the camera a radius holds a hundred rays or more: the median of an even
         // subsample of at most MAX_WINDOW of the candidates is as good and far cheaper.
         let candidates: usize = spans.iter().map(|s| s.1 - s.0).sum();
         let step = candidates.div_ceil(MAX_WINDOW).max(1);
         self.window.clear();
-        for &(lo, hi) in &spans {
+        for &(lo, hi) in spans {
             for &(_, j) in self.keyed[lo..hi].iter().step_by(step) {
                 let q = &self.rays[j as usize];
                 let (du, dv) = (q[0] - r[0], q[1] - r[1]);
@@ -141,16 +154,20 @@ impl RayMedian {
         if !self.prepare(points, eye, radius) {
             return (0.0, false);
         }
+        self.cells.clear();
+        // Cell by cell (`keyed` is sorted by cell): the candidate spans are the cell's. The
+        // estimate takes the first ray of each cell; the filter every ray, at its own index.
         let (mut sum, mut n) = (0.0f64, 0usize);
-        let mut last = u64::MAX;
-        for k in 0..self.keyed.len() {
+        let mut k = 0;
+        while k < self.keyed.len() {
             let (key, i) = self.keyed[k];
-            if key != last {
-                last = key;
-                sum += (self.median_range(i as usize, radius, gate) - self.rays[i as usize][2])
-                    .abs() as f64;
-                n += 1;
-            }
+            let spans = self.spans(&self.rays[i as usize]);
+            let end = k + self.keyed[k..].partition_point(|e| e.0 == key);
+            let first = self.median_range(i as usize, &spans, radius, gate);
+            sum += (first - self.rays[i as usize][2]).abs() as f64;
+            n += 1;
+            self.cells.push((k as u32, end as u32, first));
+            k = end;
         }
         let noise = (sum / n.max(1) as f64) as f32;
         if noise <= threshold {
@@ -158,11 +175,19 @@ impl RayMedian {
         }
         out.clear();
         out.extend_from_slice(points);
-        for (i, o) in out.iter_mut().enumerate() {
-            let r = self.rays[i];
-            if r[2].is_finite() {
-                let z = self.median_range(i, radius, gate);
-                *o = [r[0] * z + eye[0], r[1] * z + eye[1], z + eye[2]];
+        for c in 0..self.cells.len() {
+            let (k0, k1, first) = self.cells[c];
+            let (k0, k1) = (k0 as usize, k1 as usize);
+            let spans = self.spans(&self.rays[self.keyed[k0].1 as usize]);
+            for k in k0..k1 {
+                let i = self.keyed[k].1 as usize;
+                let z = if k == k0 {
+                    first
+                } else {
+                    self.median_range(i, &spans, radius, gate)
+                };
+                let r = self.rays[i];
+                out[i] = [r[0] * z + eye[0], r[1] * z + eye[1], z + eye[2]];
             }
         }
         (noise, true)
@@ -233,5 +258,47 @@ mod tests {
         for (a, b) in pts.iter().zip(&out) {
             assert!((a[2] - b[2]).abs() < 1e-6);
         }
+    }
+
+    /// The filter by its definition, ray by ray: every ray's candidates are the rays of the
+    /// 3 x 3 cells around its own, subsampled to at most MAX_WINDOW, and its range the median
+    /// of those within the radius and gate.
+    fn reference(f: &mut RayMedian, pts: &[Point], radius: f32, gate: f32) -> Vec<Point> {
+        assert!(f.prepare(pts, [0.0; 3], radius));
+        let mut out = pts.to_vec();
+        for (i, o) in out.iter_mut().enumerate() {
+            let r = f.rays[i];
+            if !r[2].is_finite() {
+                continue;
+            }
+            let spans = f.spans(&r);
+            let z = f.median_range(i, &spans, radius, gate);
+            *o = [r[0] * z, r[1] * z, z];
+        }
+        out
+    }
+
+    #[test]
+    fn cell_by_cell_equals_ray_by_ray() {
+        // A near shoot's density (many rays a cell, so the window is subsampled), two depth
+        // layers, noise from a fixed hash, a few points behind the eye.
+        let mut pts = Vec::new();
+        for i in 0..90u32 {
+            for j in 0..70u32 {
+                let h = (i.wrapping_mul(2654435761) ^ j.wrapping_mul(40503))
+                    .wrapping_mul(2246822519)
+                    >> 8;
+                let layer = if (i / 7 + j / 5) % 3 == 0 { 0.015 } else { 0.0 };
+                let z = 0.2 + layer + (h as f32 / (1u32 << 24) as f32 - 0.5) * 0.006;
+                let (u, v) = ((i as f32 - 45.0) * 2e-4, (j as f32 - 35.0) * 2e-4);
+                pts.push([u * z, v * z, if h % 997 == 0 { -z } else { z }]);
+            }
+        }
+        let mut f = RayMedian::new();
+        let mut out = Vec::new();
+        f.filter(&pts, [0.0; 3], 0.0015, 0.01, &mut out);
+        let want = reference(&mut f, &pts, 0.0015, 0.01);
+        assert_eq!(out, want);
+        assert!(out.iter().zip(&pts).filter(|(a, b)| a != b).count() > pts.len() / 2);
     }
 }

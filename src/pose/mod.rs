@@ -233,10 +233,15 @@ pub struct Estimate {
     pub picking_point: Vector3<f64>,
     /// The paper's loss of `vertices` on the used cloud (None for PCA).
     pub loss: Option<f64>,
-    /// Loss evaluations over all searches.
+    /// Loss evaluations over all searches (a search repeated from the same start on the
+    /// same cloud counts again, though its outcome is reused).
     pub iterations: usize,
-    /// Searches run (over the starts of every hypothesis tried).
+    /// Searches (over the starts of every hypothesis tried; repeated ones counted as above).
     pub searches: usize,
+    /// Start hypotheses fitted (searched, stem chosen, refined), over every fit.
+    pub fits: usize,
+    /// Fits again after a trim (0..=[`MAX_TRIM_ROUNDS`]) that are reported.
+    pub refits: usize,
     /// Why the search stopped (None for PCA).
     pub stop: Option<Stop>,
     /// True when the time budget or the iteration limit cut the search short.
@@ -275,6 +280,27 @@ pub struct PoseEstimator {
     trim_source: Vec<Point>,
     /// The standing fit's cloud while a trim's refit runs (restored if the refit fails).
     first_cloud: Vec<Point>,
+    /// This cloud's searches so far, by start: the hypotheses often begin from the same
+    /// vertex set (the unrooted geodesic start's tips are usually the rooted one's, and the
+    /// Euclidean tips often the same points), and a search from the same start on the same
+    /// cloud is the same search.
+    searched: Vec<(search::VertexIndices, search::SearchOutcome)>,
+    /// This cloud's refinements so far, by the vertices they started from (after the stem
+    /// choice): the same vertices give the same refined pose, vertices and support.
+    refined: Vec<(Vertices, Refined)>,
+}
+
+/// Vertices v0..vn (points).
+type Vertices = heapless::Vec<Point, MAX_VERTICES>;
+
+/// What [`PoseEstimator::fit`] makes of a vertex set after its stem choice: the refined pose,
+/// the vertices after the other stems were tried, and the support of the pose (None when no
+/// other stem was tried).
+#[derive(Debug, Clone, PartialEq)]
+struct Refined {
+    pose: Pose,
+    vertices: Vertices,
+    support: Option<f64>,
 }
 
 impl PoseParams {
@@ -458,7 +484,7 @@ impl PoseEstimator {
         let mut best: Option<search::SearchOutcome> = None;
         let mut stop = Stop::Converged;
         for s in &starts {
-            let o = self.searcher.search(cloud, s, &limits, est.iterations);
+            let o = self.search_once(cloud, s, &limits, est.iterations);
             est.iterations += o.iterations;
             est.searches += 1;
             let cut = o.stop != Stop::Converged;
@@ -480,8 +506,70 @@ impl PoseEstimator {
             let weight = if rooted { ROOTED_STEM_WEIGHT } else { 1.0 };
             refine::stem_first(cloud, &mut vertices, up, weight, &mut self.owners);
         }
+        let other_stems = !start.is_paper() && params.refine == refine::Refine::Junction;
+        let Refined {
+            pose,
+            vertices,
+            support,
+        } = match self
+            .refined
+            .iter()
+            .find(|r| r.0 == vertices && r.1.support.is_some() == other_stems)
+        {
+            Some(r) => r.1.clone(),
+            None => {
+                let from = vertices.clone();
+                let r = self.refine_fit(cloud, params, other_stems, vertices, est.pose);
+                self.refined.push((from, r.clone()));
+                r
+            }
+        };
+        Fit {
+            vertices,
+            loss: best.loss,
+            stop,
+            pose,
+            support,
+        }
+    }
+
+    /// The search from `init` on `cloud`, or the outcome of the same search made earlier on
+    /// this cloud. An earlier outcome stands for the search only when it converged within the
+    /// iterations left (`used` spent already): the search would then make the same moves.
+    fn search_once(
+        &mut self,
+        cloud: &[Point],
+        init: &[u32],
+        limits: &SearchLimits,
+        used: usize,
+    ) -> search::SearchOutcome {
+        if let Some((_, o)) = self.searched.iter().find(|s| s.0 == init)
+            && o.stop == Stop::Converged
+            && used + o.iterations <= limits.max_iterations
+        {
+            return o.clone();
+        }
+        let o = self.searcher.search(cloud, init, limits, used);
+        if o.stop == Stop::Converged {
+            self.searched
+                .push((init.iter().copied().collect(), o.clone()));
+        }
+        o
+    }
+
+    /// The refinement of a searched vertex set after its stem choice, then, when
+    /// `other_stems`, the other arms tried as the stem. `fallback`: the pose of vertices that
+    /// give no frame.
+    fn refine_fit(
+        &mut self,
+        cloud: &[Point],
+        params: &PoseParams,
+        other_stems: bool,
+        mut vertices: Vertices,
+        fallback: Pose,
+    ) -> Refined {
         let kept = keep_arms(&vertices, params.n);
-        let paper = Pose::from_vertices(&kept).unwrap_or(est.pose);
+        let paper = Pose::from_vertices(&kept).unwrap_or(fallback);
         let mut pose = refine::refine(
             cloud,
             &kept,
@@ -490,13 +578,11 @@ impl PoseEstimator {
             params.viewpoint,
             &mut self.refine,
         );
-        let support = (!start.is_paper() && params.refine == refine::Refine::Junction)
-            .then(|| self.other_stems(cloud, params, &mut vertices, &mut pose));
-        Fit {
-            vertices,
-            loss: best.loss,
-            stop,
+        let support =
+            other_stems.then(|| self.other_stems(cloud, params, &mut vertices, &mut pose));
+        Refined {
             pose,
+            vertices,
             support,
         }
     }
@@ -605,6 +691,8 @@ impl PoseEstimator {
                     next.points_in = points_in;
                     next.iterations += best.iterations;
                     next.searches += best.searches;
+                    next.fits += best.fits;
+                    next.refits = best.refits + 1;
                     next.trimmed = best.trimmed + dropped;
                     next.elapsed += best.elapsed;
                     best = next;
@@ -665,6 +753,8 @@ impl PoseEstimator {
             }
             None => points,
         };
+        self.searched.clear();
+        self.refined.clear();
         let voxel = self.voxel.filter_capped(
             points,
             params.voxel_cell,
@@ -706,6 +796,8 @@ impl PoseEstimator {
             loss: None,
             iterations: 0,
             searches: 0,
+            fits: 0,
+            refits: 0,
             stop: None,
             truncated: false,
             trimmed: 0,
@@ -774,6 +866,7 @@ impl PoseEstimator {
         for i in order {
             let (start, up, spare) = hypotheses[i];
             let fit = self.fit(cloud, axes, params, start, up, spare, deadline, est);
+            est.fits += 1;
             let score = if hypotheses.len() > 1 {
                 fit.support
                     .unwrap_or_else(|| refine::stem_support(cloud, &fit.pose, params.up))
@@ -1037,6 +1130,67 @@ mod tests {
             ..PoseParams::default()
         };
         assert!(!e.estimate(&cloud, &host).unwrap().truncated);
+    }
+
+    #[test]
+    fn a_warm_estimator_gives_a_fresh_ones_estimates() {
+        use crate::source::synth::clouds::{CloudSynthParams, generate_one};
+        // Hard clouds (2 mm noise, seen from above, a part hidden): most run several
+        // hypotheses, whose repeated searches and refinements are reused within a cloud and
+        // must never leak into the next.
+        let synth = CloudSynthParams {
+            noise_mm: 2.0,
+            elevation_deg: (60.0, 90.0),
+            occlusion: (0.1, 0.4),
+            ..Default::default()
+        };
+        let params = PoseParams {
+            budget: Duration::from_secs(60),
+            ..PoseParams::default()
+        };
+        let clouds: Vec<_> = (0..8).map(|i| generate_one(41, i, &synth).points).collect();
+        let mut warm = PoseEstimator::new();
+        let mut several = 0;
+        for c in clouds.iter().chain(clouds.iter().rev()) {
+            let mut a = warm.estimate(c, &params).unwrap();
+            let mut b = PoseEstimator::new().estimate(c, &params).unwrap();
+            (a.elapsed, b.elapsed) = (Duration::ZERO, Duration::ZERO);
+            assert_eq!(a, b);
+            several += usize::from(a.fits > 1);
+        }
+        assert!(
+            several >= 4,
+            "{several} of 16 estimates tried several hypotheses"
+        );
+    }
+
+    #[test]
+    fn a_search_is_reused_only_from_the_same_start_within_the_iterations_left() {
+        let (cloud, _) = refine::three_arms(3);
+        let mut e = PoseEstimator::new();
+        let limits = SearchLimits {
+            k: 8,
+            max_iterations: 20_000,
+            deadline: None,
+            clock: crate::clock::Clock::monotonic(),
+        };
+        let start = [0u32, 5, 40, 80];
+        let first = e.search_once(&cloud, &start, &limits, 0);
+        assert_eq!(first.stop, Stop::Converged);
+        assert!(first.iterations > 8);
+        assert_eq!(e.search_once(&cloud, &start, &limits, 100), first);
+        assert_eq!(e.searched.len(), 1, "reused, not searched again");
+        // With fewer iterations left than it took, the search runs and is cut.
+        let short = e.search_once(&cloud, &start, &limits, 20_000 - first.iterations + 1);
+        assert_eq!(short.stop, Stop::Iterations);
+        let other = e.search_once(&cloud, &[1, 5, 40, 80], &limits, 0);
+        assert_eq!(e.searched.len(), 2);
+        assert_eq!(
+            other,
+            e.searcher
+                .clone()
+                .search(&cloud, &[1, 5, 40, 80], &limits, 0)
+        );
     }
 
     #[test]

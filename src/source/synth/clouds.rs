@@ -11,6 +11,12 @@
 //!   stem;
 //! - flying pixels: 10 % of the edge pixels pushed 3-30 mm back (mixed foreground/background).
 //!
+//! Optionally a part of the shoot is hidden behind an occluder in front of it (a leaf edge of
+//! another shoot, straight across the image at a random angle): a share of its pixels drawn
+//! uniformly from [`CloudSynthParams::occlusion`] is not measured, and the new silhouette
+//! gets the edge dropouts and flying pixels of any other. The occluder's own surface is
+//! not in the cloud (the extraction's depth range leaves it out in front).
+//!
 //! Clouds hold 400 to 10 000 points (median about 2 000): a small shoot at 0.5 m covers only a
 //! few hundred pixels.
 //!
@@ -43,6 +49,9 @@ pub struct CloudSynthParams {
     /// Least and most tilt of the shoot's growth axis from world-up, degrees (drawn
     /// uniformly).
     pub tilt_deg: (f64, f64),
+    /// Least and most share of the shoot's pixels hidden behind an occluder (drawn
+    /// uniformly); (0, 0): nothing hidden, and no random draw is made for it.
+    pub occlusion: (f64, f64),
 }
 
 impl Default for CloudSynthParams {
@@ -55,6 +64,7 @@ impl Default for CloudSynthParams {
             depth_unit_m: 0.001,
             elevation_deg: (0.0, 60.0),
             tilt_deg: (0.0, 25.0),
+            occlusion: (0.0, 0.0),
         }
     }
 }
@@ -127,6 +137,10 @@ pub fn generate(rng: &mut impl Rng, params: &CloudSynthParams) -> SynthCloud {
         }
     }
 
+    if params.occlusion.1 > 0.0 {
+        occlude(&mut zbuf, bw, params.occlusion, rng);
+    }
+
     let mut points = Vec::new();
     measure(
         &zbuf,
@@ -155,6 +169,42 @@ pub fn generate(rng: &mut impl Rng, params: &CloudSynthParams) -> SynthCloud {
         vertices,
         distance_m,
         up: view.up(),
+    }
+}
+
+/// Hides a share drawn from `share` of the filled pixels of `zbuf` (`bw` wide): those beyond a
+/// straight edge at a random angle, the edge placed at the share's quantile of the pixels'
+/// positions across it.
+fn occlude(zbuf: &mut [(f64, Part)], bw: usize, share: (f64, f64), rng: &mut impl Rng) {
+    let f = uniform(rng, share);
+    let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+    let (dx, dy) = (a.cos(), a.sin());
+    let across = |i: usize| (i % bw) as f64 * dx + (i / bw) as f64 * dy;
+    let mut at: Vec<f64> = (0..zbuf.len())
+        .filter(|&i| zbuf[i].0.is_finite())
+        .map(across)
+        .collect();
+    if at.is_empty() || f <= 0.0 {
+        return;
+    }
+    at.sort_by(f64::total_cmp);
+    let keep = ((1.0 - f) * at.len() as f64).round() as usize;
+    let Some(&edge) = at.get(keep) else {
+        return;
+    };
+    for (i, cell) in zbuf.iter_mut().enumerate() {
+        if cell.0.is_finite() && across(i) >= edge {
+            cell.0 = f64::INFINITY;
+        }
+    }
+}
+
+/// A value drawn uniformly from `lo..hi`; `lo` when the range is empty.
+fn uniform(rng: &mut impl Rng, (lo, hi): (f64, f64)) -> f64 {
+    if hi > lo {
+        rng.random_range(lo..hi)
+    } else {
+        lo
     }
 }
 
@@ -189,17 +239,10 @@ impl View {
             tilt_axis_angle.sin(),
             0.0,
         ));
-        let tilt = if tilt_deg.1 > tilt_deg.0 {
-            rng.random_range(tilt_deg.0..tilt_deg.1)
-        } else {
-            tilt_deg.0
-        };
-        let tilt = Rotation3::from_axis_angle(&tilt_axis, tilt.to_radians());
+        let tilt = Rotation3::from_axis_angle(&tilt_axis, uniform(rng, tilt_deg).to_radians());
         let to_world = tilt * spin;
         // World -> camera: looking north, pitched down by the elevation.
-        let elev: f64 = rng
-            .random_range(elevation_deg.0..elevation_deg.1)
-            .to_radians();
+        let elev = uniform(rng, elevation_deg).to_radians();
         let fwd = Vector3::new(0.0, elev.cos(), -elev.sin());
         let right = Vector3::x();
         let down = fwd.cross(&right);
@@ -330,6 +373,42 @@ mod tests {
                     "tilt {tilt:.1} for {lo}..{hi}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn occlusion_hides_the_share_asked_and_only_when_asked() {
+        let clear = CloudSynthParams::default();
+        let hidden = CloudSynthParams {
+            occlusion: (0.3, 0.3),
+            ..clear
+        };
+        let mut shares = Vec::new();
+        for i in 0..20 {
+            let (a, b) = (generate_one(5, i, &clear), generate_one(5, i, &hidden));
+            assert_eq!(a.vertices, b.vertices, "the truth stays");
+            assert_eq!(b, generate_one(5, i, &hidden));
+            shares.push(1.0 - b.points.len() as f64 / a.points.len() as f64);
+        }
+        shares.sort_by(f64::total_cmp);
+        // 30 % of the pixels hidden; the new silhouette's dropouts take a little more.
+        let median = shares[shares.len() / 2];
+        assert!(
+            (0.28..0.4).contains(&median),
+            "median share hidden {median}"
+        );
+    }
+
+    #[test]
+    fn the_camera_looks_from_the_elevation_asked() {
+        let above = CloudSynthParams {
+            elevation_deg: (90.0, 90.0),
+            ..Default::default()
+        };
+        for i in 0..5 {
+            // Straight down: world-up points back at the camera.
+            let up = generate_one(9, i, &above).up;
+            assert!((up[2] + 1.0).abs() < 1e-9, "{up:?}");
         }
     }
 }
