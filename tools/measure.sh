@@ -8,7 +8,7 @@
 # soak plots), WORK (default $OUT/data: the synthetic sets it makes). It does not edit the
 # docs: compare the logs with docs/measurements.md and copy what changed (the plots too:
 # $OUT/soak.svg, $OUT/soak-live.svg for docs/). The service and detect areas time things:
-# run them on a quiet machine. Needs python3 for the service area only.
+# run them on a quiet machine. Needs python3 for the service and pose areas.
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
@@ -66,6 +66,14 @@ pose() {
     run pose-2mm "$TEABUD" eval-pose "$WORK/clouds2000" --methods "$methods"
     for d in clouds1000 clouds2000 tilted3000 tilted3001; do
         run "pose-measured-up-$d" "$TEABUD" eval-pose "$WORK/$d" --up-from-gt --budget-ms 1000 --methods opvsm
+    done
+    # The tail: seen from above, 2 mm noise, 10-40 % of the shoot hidden (times: a quiet machine).
+    clouds "$WORK/above4200" 4200 2 --elevation-min-deg 60 --elevation-max-deg 90 --occlusion-min 0.1 --occlusion-max 0.4
+    for set in "above4200 --up-from-gt" "above4200" "clouds2000"; do
+        read -r d up <<<"$set"
+        local name="pose-tail-$d${up:+-measured-up}"
+        run "$name" "$TEABUD" eval-pose "$WORK/$d" --methods opvsm $up --per-cloud "$OUT/$name.jsonl"
+        run "$name-by-fits" python3 tools/pose_tail.py "$OUT/$name.jsonl"
     done
 }
 
