@@ -198,16 +198,23 @@ impl RayMedian {
 mod tests {
     use super::*;
 
+    /// A fixed hash of a pixel, 24 bits.
+    fn hash(i: u32, j: u32) -> u32 {
+        (i.wrapping_mul(2654435761) ^ j.wrapping_mul(40503)).wrapping_mul(2246822519) >> 8
+    }
+
+    /// Uniform in -0.5..0.5 from [`hash`].
+    fn jitter(h: u32) -> f32 {
+        h as f32 / (1u32 << 24) as f32 - 0.5
+    }
+
     #[test]
     fn flattens_noise_on_a_plane_and_keeps_rays() {
         // A plane at 0.3 m, 0.5 mm pixels, depth error uniform in +-2 mm (a fixed hash).
         let mut pts = Vec::new();
         for i in 0..60u32 {
             for j in 0..60u32 {
-                let h = (i.wrapping_mul(2654435761) ^ j.wrapping_mul(40503))
-                    .wrapping_mul(2246822519)
-                    >> 8;
-                let z = 0.3 + (h as f32 / (1u32 << 24) as f32 - 0.5) * 0.004;
+                let z = 0.3 + jitter(hash(i, j)) * 0.004;
                 let (u, v) = (
                     (i as f32 - 30.0) * 0.5e-3 / 0.3,
                     (j as f32 - 30.0) * 0.5e-3 / 0.3,
@@ -285,13 +292,11 @@ mod tests {
         let mut pts = Vec::new();
         for i in 0..90u32 {
             for j in 0..70u32 {
-                let h = (i.wrapping_mul(2654435761) ^ j.wrapping_mul(40503))
-                    .wrapping_mul(2246822519)
-                    >> 8;
+                let h = hash(i, j);
                 let layer = if (i / 7 + j / 5) % 3 == 0 { 0.015 } else { 0.0 };
-                let z = 0.2 + layer + (h as f32 / (1u32 << 24) as f32 - 0.5) * 0.006;
+                let z = 0.2 + layer + jitter(h) * 0.006;
                 let (u, v) = ((i as f32 - 45.0) * 2e-4, (j as f32 - 35.0) * 2e-4);
-                pts.push([u * z, v * z, if h % 997 == 0 { -z } else { z }]);
+                pts.push([u * z, v * z, if h.is_multiple_of(997) { -z } else { z }]);
             }
         }
         let mut f = RayMedian::new();

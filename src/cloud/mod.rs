@@ -52,6 +52,17 @@ pub fn first_non_finite(points: &[Point]) -> Option<usize> {
     points.iter().position(|p| !p.iter().all(|c| c.is_finite()))
 }
 
+/// A hash of every coordinate's bits (FNV-1a over 32-bit words): tells a cloud from another.
+pub fn fingerprint(cloud: &[Point]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64 ^ cloud.len() as u64;
+    for p in cloud {
+        for c in p {
+            h = (h ^ c.to_bits() as u64).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
+}
+
 /// Squared Euclidean distance.
 #[inline]
 pub fn dist2(a: &Point, b: &Point) -> f32 {

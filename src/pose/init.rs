@@ -135,17 +135,6 @@ pub struct Geodesic {
     runs_valid: usize,
 }
 
-/// A hash of every coordinate's bits (FNV-1a over 32-bit words): tells a cloud from another.
-fn fingerprint(cloud: &[Point]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64 ^ cloud.len() as u64;
-    for p in cloud {
-        for c in p {
-            h = (h ^ c.to_bits() as u64).wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    }
-    h
-}
-
 impl Geodesic {
     /// The neighbour graph in compressed rows. A cell grid a hair wider than the radius
     /// proposes the candidates (the 27 cells around each point); the edge test is the f32
@@ -240,7 +229,7 @@ impl Geodesic {
             return None;
         }
         // Starts on the same cloud (the estimator's hypotheses) share one graph.
-        let print = fingerprint(cloud);
+        let print = crate::cloud::fingerprint(cloud);
         if self.built != Some(print) {
             self.build(cloud);
             self.built = Some(print);

@@ -63,6 +63,43 @@ pub struct RefineBuffers {
     /// The candidate directions of [`densest_ray`].
     dirs: Vec<Vector3<f64>>,
     heights: Vec<(f64, u32)>,
+    known: Supported,
+}
+
+/// Which points of one cloud are [`supported`], found as they are asked: a fit refines the
+/// same cloud three times or more (the stem choice tries every arm), and each refinement asks
+/// about the same points.
+#[derive(Debug, Default, Clone)]
+struct Supported {
+    /// Fingerprint of the cloud the answers are for.
+    cloud: Option<u64>,
+    /// Per point: 0 not asked yet, 1 supported, 2 not.
+    known: Vec<u8>,
+}
+
+impl Supported {
+    /// Makes the answers those of `cloud`, forgetting them when it is another cloud.
+    fn on(&mut self, cloud: &[Point]) {
+        let print = crate::cloud::fingerprint(cloud);
+        if self.cloud != Some(print) {
+            self.cloud = Some(print);
+            self.known.clear();
+            self.known.resize(cloud.len(), 0);
+        }
+    }
+
+    /// [`supported`] of `cloud[i]` (the cloud of the last [`Self::on`]).
+    fn point(&mut self, cloud: &[Point], i: u32) -> bool {
+        let k = &mut self.known[i as usize];
+        if *k == 0 {
+            *k = if supported(cloud, &cloud[i as usize]) {
+                1
+            } else {
+                2
+            };
+        }
+        *k == 1
+    }
 }
 
 /// Applies `mode` to the paper's pose of `vertices` on `cloud`.
@@ -379,7 +416,12 @@ fn junction(
     reach: f64,
     bufs: &mut RefineBuffers,
 ) -> Pose {
-    let end = vec3(&supported_near(cloud, &vertices[1], &mut bufs.heights));
+    let end = vec3(&supported_near(
+        cloud,
+        &vertices[1],
+        &mut bufs.heights,
+        &mut bufs.known,
+    ));
     // The stem's direction from its end first: v0 may sit off the stem, and a line started
     // towards it would follow it. Both passes start from it.
     let start = densest_ray(cloud, end, paper.z(), bufs).unwrap_or(paper.z());
@@ -452,7 +494,16 @@ fn junction_pass(
         dir = d;
     }
     (
-        bifurcation(cloud, base, dir, v0, eye, reach, &mut bufs.heights),
+        bifurcation(
+            cloud,
+            base,
+            dir,
+            v0,
+            eye,
+            reach,
+            &mut bufs.heights,
+            &mut bufs.known,
+        ),
         dir,
     )
 }
@@ -461,6 +512,7 @@ fn junction_pass(
 /// within `reach` of the line leave it (a low quantile of their heights, less
 /// [`JUNCTION_BIAS_M`]); on too few off-stem points, `v0` projected onto the line.
 /// `heights` is scratch.
+#[allow(clippy::too_many_arguments)]
 fn bifurcation(
     cloud: &[Point],
     base: Vector3<f64>,
@@ -469,6 +521,7 @@ fn bifurcation(
     eye: Vector3<f64>,
     reach: f64,
     heights: &mut Vec<(f64, u32)>,
+    known: &mut Supported,
 ) -> Vector3<f64> {
     // Heights along the stem line of the points that have left it (laterally: depth noise
     // along the ray is discounted, see LATERAL_RAY_WEIGHT): the lowest of them, a low
@@ -492,7 +545,8 @@ fn bifurcation(
         let w = vec3(&cloud[i as usize]) - base;
         lateral(w - dir * w.dot(&dir)) < reach
     };
-    let supported = |i: u32| within(i) && supported(cloud, &cloud[i as usize]);
+    known.on(cloud);
+    let mut supported = |i: u32| within(i) && known.point(cloud, i);
     if count >= MIN_STEM_POINTS {
         let rank = ((count as f64 * JUNCTION_QUANTILE) as usize)
             .min(63)
@@ -525,11 +579,17 @@ fn bifurcation(
 /// is one) within [`JUNCTION_NEIGHBOUR_RADIUS_M`]: a point of a surface, not a stray.
 fn supported(cloud: &[Point], q: &Point) -> bool {
     let r2 = JUNCTION_NEIGHBOUR_RADIUS_M * JUNCTION_NEIGHBOUR_RADIUS_M;
-    cloud.iter().filter(|p| dist2(p, q) < r2).count() >= JUNCTION_NEIGHBOURS
+    // The answer is known at the JUNCTION_NEIGHBOURS-th neighbour.
+    cloud
+        .iter()
+        .filter(|p| dist2(p, q) < r2)
+        .take(JUNCTION_NEIGHBOURS)
+        .count()
+        >= JUNCTION_NEIGHBOURS
 }
 
 /// `from` when it is [`supported`], else the nearest supported cloud point among its 64
-/// nearest (`from` itself when none is); `order` is scratch.
+/// nearest (`from` itself when none is); `order` is scratch, `known` the cloud's answers so far.
 ///
 /// The searched stem end is the cloud's extreme point in that direction, and on a thin stem
 /// that is often a flying pixel pushed back from the stem's silhouette (3-30 mm behind
@@ -538,7 +598,12 @@ fn supported(cloud: &[Point], q: &Point) -> bool {
 /// the same stem 1-5 degrees). Snapping it to the nearest supported point changed the
 /// correct rate by 0 to +1.1 points on each of seven sets (1 and 2 mm noise, 500-1000
 /// clouds; +0.4 on average).
-fn supported_near(cloud: &[Point], from: &Point, order: &mut Vec<(f64, u32)>) -> Point {
+fn supported_near(
+    cloud: &[Point],
+    from: &Point,
+    order: &mut Vec<(f64, u32)>,
+    known: &mut Supported,
+) -> Point {
     const SNAP_CANDIDATES: usize = 64;
     if supported(cloud, from) {
         return *from;
@@ -552,12 +617,12 @@ fn supported_near(cloud: &[Point], from: &Point, order: &mut Vec<(f64, u32)>) ->
     );
     order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     // Bounded: on a cloud of strays, the scan would otherwise be quadratic.
+    known.on(cloud);
     order
         .iter()
         .take(SNAP_CANDIDATES)
-        .map(|&(_, i)| cloud[i as usize])
-        .find(|p| supported(cloud, p))
-        .unwrap_or(*from)
+        .find(|&&(_, i)| known.point(cloud, i))
+        .map_or(*from, |&(_, i)| cloud[i as usize])
 }
 
 /// Stem support window below the origin, and the radii of the stem core and the ring around
@@ -837,6 +902,7 @@ pub fn lean_in_view(
         eye,
         REPORTED_JUNCTION_REACH_M,
         &mut bufs.heights,
+        &mut bufs.known,
     );
     Pose::from_axes(origin, z, pose.x()).unwrap_or(pose)
 }
@@ -955,10 +1021,10 @@ mod tests {
         let (mut cloud, [v0, stem, bud, leaf]) = three_arms(3);
         let flying = [stem[0], stem[1] + 0.0005, stem[2] + 0.015];
         cloud.push(flying);
-        let mut order = Vec::new();
-        let snapped = supported_near(&cloud, &flying, &mut order);
+        let (mut order, mut known) = (Vec::new(), Supported::default());
+        let snapped = supported_near(&cloud, &flying, &mut order, &mut known);
         assert!(dist2(&snapped, &stem) < 0.002f32.powi(2), "{snapped:?}");
-        assert_eq!(supported_near(&cloud, &stem, &mut order), stem);
+        assert_eq!(supported_near(&cloud, &stem, &mut order, &mut known), stem);
 
         let p = junction_of(&cloud, &[v0, flying, bud, leaf]);
         let tilt = p.z().dot(&Vector3::new(0.0, -1.0, 0.0)).acos().to_degrees();
