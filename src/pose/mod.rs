@@ -79,6 +79,10 @@ pub struct PoseParams {
     pub k: usize,
     /// Iteration limit T over all starts and hypotheses.
     pub max_iterations: usize,
+    /// Most start hypotheses fitted over the whole estimate, the trim's refits included (at
+    /// least 1): the hypotheses of a fit stop at it, and a refit starts only while fits are
+    /// left. Deterministic, unlike [`Self::budget`]; reaching it is not a truncation.
+    pub max_fits: usize,
     /// Time budget of the whole estimate; at it the search stops and the best result so far is
     /// returned, marked truncated.
     pub budget: Duration,
@@ -280,6 +284,8 @@ pub struct PoseEstimator {
     trim_source: Vec<Point>,
     /// The standing fit's cloud while a trim's refit runs (restored if the refit fails).
     first_cloud: Vec<Point>,
+    /// Start hypotheses the estimate may still fit ([`PoseParams::max_fits`]).
+    fits_left: usize,
     /// This cloud's searches so far, by start: the hypotheses often begin from the same
     /// vertex set (the unrooted geodesic start's tips are usually the rooted one's, and the
     /// Euclidean tips often the same points), and a search from the same start on the same
@@ -329,6 +335,9 @@ impl PoseParams {
         }
         if self.max_iterations == 0 {
             err("max_iterations", "0 (must be >= 1)".into());
+        }
+        if self.max_fits == 0 {
+            err("max_fits", "0 (must be >= 1)".into());
         }
         if !self.voxel_cell.iter().all(|c| c.is_finite() && *c > 0.0) {
             err(
@@ -651,6 +660,7 @@ impl PoseEstimator {
         points: &[Point],
         params: &PoseParams,
     ) -> Result<Estimate, EstimateError> {
+        self.fits_left = params.max_fits;
         let (mut best, mut won) = self.estimate_once(points, params, None)?;
         if params.trim <= 0.0 || params.method != Method::Opvsm {
             return Ok(best);
@@ -658,7 +668,7 @@ impl PoseEstimator {
         let points_in = best.points_in;
         for _ in 0..MAX_TRIM_ROUNDS {
             let left = params.budget.saturating_sub(best.elapsed);
-            if best.truncated || left < MIN_TRIM_BUDGET {
+            if best.truncated || left < MIN_TRIM_BUDGET || self.fits_left == 0 {
                 break;
             }
             // The cloud each round trims: `points`, then (once a refit stands, which dropped
@@ -864,9 +874,15 @@ impl PoseEstimator {
             .into_iter()
             .chain((0..hypotheses.len()).filter(|&i| Some(i) != lead));
         for i in order {
+            // The estimate's fits are spent (never before a round's first: a round starts
+            // only with fits left).
+            if self.fits_left == 0 && best.is_some() {
+                break;
+            }
             let (start, up, spare) = hypotheses[i];
             let fit = self.fit(cloud, axes, params, start, up, spare, deadline, est);
             est.fits += 1;
+            self.fits_left = self.fits_left.saturating_sub(1);
             let score = if hypotheses.len() > 1 {
                 fit.support
                     .unwrap_or_else(|| refine::stem_support(cloud, &fit.pose, params.up))
@@ -1162,6 +1178,67 @@ mod tests {
             several >= 4,
             "{several} of 16 estimates tried several hypotheses"
         );
+    }
+
+    #[test]
+    fn max_fits_bounds_the_hypotheses_and_refits_of_an_estimate() {
+        use crate::source::synth::clouds::{CloudSynthParams, generate_one};
+        let synth = CloudSynthParams {
+            noise_mm: 2.0,
+            ..Default::default()
+        };
+        let unbounded = PoseParams {
+            budget: Duration::from_secs(60),
+            max_fits: 99,
+            ..PoseParams::default()
+        };
+        let mut e = PoseEstimator::new();
+        let mut bound = 0;
+        for i in 0..60 {
+            let c = generate_one(2000, i, &synth).points;
+            let free = e.estimate(&c, &unbounded).unwrap();
+            // The default bounds nothing: five hypotheses in each of the three fits.
+            let default = PoseParams {
+                max_fits: PoseParams::default().max_fits,
+                ..unbounded
+            };
+            assert_eq!(e.estimate(&c, &default).unwrap().pose, free.pose);
+            let one = e
+                .estimate(
+                    &c,
+                    &PoseParams {
+                        max_fits: 1,
+                        ..unbounded
+                    },
+                )
+                .unwrap();
+            assert_eq!((one.fits, one.refits), (1, 0), "cloud {i}");
+            assert!(!one.truncated);
+            let five = e
+                .estimate(
+                    &c,
+                    &PoseParams {
+                        max_fits: 5,
+                        ..unbounded
+                    },
+                )
+                .unwrap();
+            assert!(five.fits <= 5, "cloud {i}: {} fits", five.fits);
+            if free.fits <= 5 {
+                assert_eq!(five.pose, free.pose, "cloud {i}: the bound not reached");
+            } else {
+                bound += 1;
+            }
+        }
+        assert!(bound > 0, "no cloud of the 60 needed more than five fits");
+        let bad = PoseParams {
+            max_fits: 0,
+            ..unbounded
+        };
+        assert!(matches!(
+            e.estimate(&[[0.0; 3]; 8], &bad),
+            Err(EstimateError::Params(_))
+        ));
     }
 
     #[test]
