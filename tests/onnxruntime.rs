@@ -36,12 +36,7 @@ fn ort(lib: &Path, providers: &[&str]) -> Inference {
 }
 
 fn iou(a: &Detection, b: &Detection) -> f32 {
-    let [ax1, ay1, ax2, ay2] = a.bbox;
-    let [bx1, by1, bx2, by2] = b.bbox;
-    let iw = (ax2.min(bx2) - ax1.max(bx1)).max(0.0);
-    let ih = (ay2.min(by2) - ay1.max(by1)).max(0.0);
-    let i = iw * ih;
-    i / ((ax2 - ax1) * (ay2 - ay1) + (bx2 - bx1) * (by2 - by1) - i)
+    teabud::detect::decode::iou(&a.bbox, &b.bbox)
 }
 
 /// Every detection of one backend has its twin in the other: same class, IoU >= 0.99, score
@@ -157,4 +152,7 @@ fn a_missing_library_or_provider_is_an_error_that_says_so() {
         let e = Model::load_with(&path, None, None, &ort(&lib, &["cuda"])).unwrap_err();
         assert!(e.to_string().to_lowercase().contains("cuda"), "{e}");
     }
+    // A provider onnxruntime has no name for is refused by name, not run on the CPU.
+    let e = Model::load_with(&path, None, None, &ort(&lib, &["gpu"])).unwrap_err();
+    assert!(e.to_string().contains("\"gpu\""), "{e}");
 }

@@ -15,10 +15,14 @@ pub struct RayMedian {
     keyed: Vec<(u64, u32)>,
     rays: Vec<[f32; 3]>,
     window: Vec<f32>,
-    /// Per cell: its run of `keyed` and the median range of its first ray.
-    cells: Vec<(u32, u32, f32)>,
+    /// Per cell: its run of `keyed`, its candidate spans and the median range of its first
+    /// ray.
+    cells: Vec<(u32, u32, Spans, f32)>,
     cell: f32,
 }
+
+/// Three runs of the keyed rays, `(start, end)` ([`RayMedian::spans`]).
+type Spans = [(usize, usize); 3];
 
 const BIAS: i64 = 1 << 20;
 /// Most ranges one median is taken over.
@@ -80,8 +84,8 @@ impl RayMedian {
 
     /// The three runs of `keyed` (rows of cells) around the cell of ray `r`: every ray that
     /// can lie within the radius of a ray in that cell. The same for every ray of one cell.
-    fn spans(&self, r: &[f32; 3]) -> [(usize, usize); 3] {
-        let mut spans = [(0usize, 0usize); 3];
+    fn spans(&self, r: &[f32; 3]) -> Spans {
+        let mut spans: Spans = [(0, 0); 3];
         for (s, da) in spans.iter_mut().zip(-1..=1) {
             let (k0, k1) = (self.key_of(r, da, -1), self.key_of(r, da, 1));
             let lo = self.keyed.partition_point(|e| e.0 < k0);
@@ -93,13 +97,7 @@ impl RayMedian {
 
     /// The median range of the rays within `radius` (laterally) and `gate` (in range) of
     /// ray `i` (itself included), among the candidates in `spans` (see [`Self::spans`]).
-    fn median_range(
-        &mut self,
-        i: usize,
-        spans: &[(usize, usize); 3],
-        radius: f32,
-        gate: f32,
-    ) -> f32 {
+    fn median_range(&mut self, i: usize, spans: &Spans, radius: f32, gate: f32) -> f32 {
         let r = self.rays[i];
         let reach2 = (radius / r[2]) * (radius / r[2]);
         // Near the camera a radius holds a hundred rays or more: the median of an even
@@ -166,7 +164,7 @@ impl RayMedian {
             let first = self.median_range(i as usize, &spans, radius, gate);
             sum += (first - self.rays[i as usize][2]).abs() as f64;
             n += 1;
-            self.cells.push((k as u32, end as u32, first));
+            self.cells.push((k as u32, end as u32, spans, first));
             k = end;
         }
         let noise = (sum / n.max(1) as f64) as f32;
@@ -176,9 +174,8 @@ impl RayMedian {
         out.clear();
         out.extend_from_slice(points);
         for c in 0..self.cells.len() {
-            let (k0, k1, first) = self.cells[c];
+            let (k0, k1, spans, first) = self.cells[c];
             let (k0, k1) = (k0 as usize, k1 as usize);
-            let spans = self.spans(&self.rays[self.keyed[k0].1 as usize]);
             for k in k0..k1 {
                 let i = self.keyed[k].1 as usize;
                 let z = if k == k0 {

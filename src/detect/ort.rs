@@ -70,19 +70,25 @@ impl Sessions {
     /// Two sessions of `path` with input `[1, 3, h, w]` (`input` is `[w, h]`).
     pub fn load(path: &Path, input: [u32; 2], inference: &Inference) -> Result<Self, OrtError> {
         let env = environment(&library(&inference.library)).map_err(OrtError::Load)?;
-        let providers: Vec<_> = inference
+        // `[detect]` validation names a bad provider early; a caller that skipped it (a
+        // command-line flag) gets the same refusal here, never a run on the CPU instead.
+        let providers = inference
             .providers
             .iter()
             .map(|p| match p.as_str() {
-                "cuda" => ep::CUDA::default().build().error_on_failure(),
-                "tensorrt" => ep::TensorRT::default()
+                "cpu" => Ok(ep::CPU::default().build()),
+                "cuda" => Ok(ep::CUDA::default().build().error_on_failure()),
+                "tensorrt" => Ok(ep::TensorRT::default()
                     .with_engine_cache(true)
                     .with_engine_cache_path(std::env::temp_dir().join("teabud-trt").display())
                     .build()
-                    .error_on_failure(),
-                _ => ep::CPU::default().build(),
+                    .error_on_failure()),
+                other => Err(OrtError::Load(format!(
+                    "execution provider {other:?} (one of {})",
+                    super::config::PROVIDERS.join(", ")
+                ))),
             })
-            .collect();
+            .collect::<Result<Vec<_>, _>>()?;
         let session = || -> ort::Result<Session> {
             Session::builder(&env)?
                 .with_optimization_level(GraphOptimizationLevel::All)?
