@@ -1,13 +1,15 @@
 #!/usr/bin/env python3
 """Where the pose stage's tail goes: the per-cloud rows of `teabud eval-pose --per-cloud`,
-grouped by how many start hypotheses were fitted and whether a trim's refit ran.
+grouped by how many start hypotheses were fitted, whether a trim's refit ran, and which
+hypothesis the reported pose came from.
 
     teabud synth clouds /tmp/above --n 500 --seed 4200 --noise 2 \\
         --elevation-min-deg 60 --elevation-max-deg 90 --occlusion-min 0.1 --occlusion-max 0.4
     teabud eval-pose /tmp/above --methods opvsm --up-from-gt --per-cloud /tmp/above.jsonl
     python3 tools/pose_tail.py /tmp/above.jsonl [--method opvsm] [--over 5]
 
-Prints the time quantiles, then per number of fits (and per refit count) the clouds, their
+Prints the time quantiles, then per number of fits (per refit count, per winning hypothesis:
+0 rooted geodesic, 1 unrooted, 2 tips, 3 axis, 4 with a spare arm) the clouds, their
 share of all the time, their mean and largest time and how many of them are correct, and
 what share of the clouds and of the time lies over `--over` ms. Times are one machine's, as
 measured: compare runs made one after the other. No dependencies beyond Python.
@@ -60,6 +62,8 @@ def main():
           f"{100 * sum(over) / total:.1f} % of the time")
     table("fits", rows, lambda r: r["fits"], total)
     table("refits", rows, lambda r: r["refits"], total)
+    if all(r.get("hypothesis") is not None for r in rows):
+        table("won by", rows, lambda r: r["hypothesis"], total)
 
 
 if __name__ == "__main__":

@@ -134,6 +134,7 @@ impl EvalPoseCmd {
                         "searches": e.map(|e| e.searches),
                         "fits": e.map(|e| e.fits),
                         "refits": e.map(|e| e.refits),
+                        "hypothesis": e.and_then(|e| e.hypothesis),
                         "points_used": e.map(|e| e.points_used),
                         "denoised": e.map(|e| e.denoised),
                         "truncated": e.map(|e| e.truncated),

@@ -395,6 +395,31 @@ impl LossEvaluator {
     /// distance is summed here once, and `eval` visits only the others. Per-point values are
     /// those of the full loss; only the order of the f64 sums differs (~1e-16 relative).
     pub fn prepare_within(&mut self, points: &[Point], vertices: &[Point], q: usize, radius: f32) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            return unsafe { self.prepare_within_avx2(points, vertices, q, radius) };
+        }
+        self.prepare_within_lanes(points, vertices, q, radius);
+    }
+
+    /// [`LossEvaluator::prepare_within`] with 8-wide vectors: the same code, so the same
+    /// bits (Rust never fuses a multiply and an add, so no FMA changes a rounding).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn prepare_within_avx2(&mut self, points: &[Point], vertices: &[Point], q: usize, radius: f32) {
+        self.prepare_within_lanes(points, vertices, q, radius);
+    }
+
+    /// The body of [`LossEvaluator::prepare_within`], inlined into each vector width.
+    #[inline(always)]
+    fn prepare_within_lanes(
+        &mut self,
+        points: &[Point],
+        vertices: &[Point],
+        q: usize,
+        radius: f32,
+    ) {
         let n = vertices.len() - 1;
         self.q = q;
         self.n = n;
@@ -411,43 +436,94 @@ impl LossEvaluator {
         self.pts.clear();
         self.other_v.clear();
         self.other_e.clear();
-        for p in points {
-            let (mut dv2, mut iv) = (f32::INFINITY, 0u8);
+        let bounded = radius.is_finite();
+        // Points in lanes of BATCH: the distances are computed lane by lane as `d2`,
+        // `Edge::dist2_inside` and `Edge::dist2_segment` compute them (the same operations,
+        // so the same bits), then each point is summed or kept in cloud order.
+        for chunk in points.chunks(BATCH) {
+            let m = chunk.len();
+            // Unused lanes repeat the last point and are ignored.
+            let lane = |c: usize| chunk[c.min(m - 1)];
+            let px: [f32; BATCH] = std::array::from_fn(|c| lane(c)[0]);
+            let py: [f32; BATCH] = std::array::from_fn(|c| lane(c)[1]);
+            let pz: [f32; BATCH] = std::array::from_fn(|c| lane(c)[2]);
+            let mut dv2 = [f32::INFINITY; BATCH];
+            let mut iv = [0u8; BATCH];
             for (i, v) in vertices.iter().enumerate() {
                 if i == q {
                     continue;
                 }
-                let d = d2(p, v);
-                if d < dv2 {
-                    (dv2, iv) = (d, i as u8);
+                for c in 0..BATCH {
+                    let (dx, dy, dz) = (px[c] - v[0], py[c] - v[1], pz[c] - v[2]);
+                    let d = dx * dx + dy * dy + dz * dz;
+                    let take = d < dv2[c];
+                    dv2[c] = if take { d } else { dv2[c] };
+                    iv[c] = if take { i as u8 } else { iv[c] };
                 }
             }
-            let (mut de2, mut je) = (f32::INFINITY, 0u8);
+            let mut de2 = [f32::INFINITY; BATCH];
+            let mut je = [0u8; BATCH];
             if q != 0 {
                 for (j, e) in edges.iter().enumerate() {
                     if j + 1 == q {
                         continue;
                     }
-                    let d = e.dist2_inside(p);
-                    if d < de2 {
-                        (de2, je) = (d, j as u8);
+                    for c in 0..BATCH {
+                        let (wx, wy, wz) = (px[c] - e.a[0], py[c] - e.a[1], pz[c] - e.a[2]);
+                        let t = (wx * e.e[0] + wy * e.e[1] + wz * e.e[2]) * e.inv_len2;
+                        let (qx, qy, qz) = (wx - t * e.e[0], wy - t * e.e[1], wz - t * e.e[2]);
+                        let d = if t > 0.0 && t < 1.0 {
+                            qx * qx + qy * qy + qz * qz
+                        } else {
+                            f32::INFINITY
+                        };
+                        let take = d < de2[c];
+                        de2[c] = if take { d } else { de2[c] };
+                        je[c] = if take { j as u8 } else { je[c] };
                     }
                 }
             }
-            if radius.is_finite() {
-                let owner = if edge_wins(dv2, de2) { de2 } else { dv2 };
-                let mut near2 = d2(p, &vq);
+            let mut skip = [false; BATCH];
+            if bounded {
+                let mut near2: [f32; BATCH] = std::array::from_fn(|c| {
+                    let (dx, dy, dz) = (px[c] - vq[0], py[c] - vq[1], pz[c] - vq[2]);
+                    dx * dx + dy * dy + dz * dz
+                });
                 for e in &edges[moving.clone()] {
-                    near2 = near2.min(e.dist2_segment(p));
+                    for c in 0..BATCH {
+                        let (wx, wy, wz) = (px[c] - e.a[0], py[c] - e.a[1], pz[c] - e.a[2]);
+                        let t = ((wx * e.e[0] + wy * e.e[1] + wz * e.e[2]) * e.inv_len2)
+                            .clamp(0.0, 1.0);
+                        let (qx, qy, qz) = (wx - t * e.e[0], wy - t * e.e[1], wz - t * e.e[2]);
+                        near2[c] = near2[c].min(qx * qx + qy * qy + qz * qz);
+                    }
                 }
-                if near2.sqrt() - radius > owner.sqrt() + TIE_TOLERANCE + BOUND_MARGIN {
-                    assign(&mut self.base, n, dv2, iv as usize, de2, je as usize);
-                    continue;
+                for c in 0..BATCH {
+                    let owner = if edge_wins(dv2[c], de2[c]) {
+                        de2[c]
+                    } else {
+                        dv2[c]
+                    };
+                    skip[c] =
+                        near2[c].sqrt() - radius > owner.sqrt() + TIE_TOLERANCE + BOUND_MARGIN;
                 }
             }
-            self.pts.push(*p);
-            self.other_v.push((dv2, iv));
-            self.other_e.push((de2, je));
+            for (c, p) in chunk.iter().enumerate() {
+                if skip[c] {
+                    assign(
+                        &mut self.base,
+                        n,
+                        dv2[c],
+                        iv[c] as usize,
+                        de2[c],
+                        je[c] as usize,
+                    );
+                } else {
+                    self.pts.push(*p);
+                    self.other_v.push((dv2[c], iv[c]));
+                    self.other_e.push((de2[c], je[c]));
+                }
+            }
         }
     }
 
@@ -462,6 +538,25 @@ impl LossEvaluator {
     /// and the distances to the candidates are computed lane by lane (SIMD-friendly).
     pub fn eval_batch(&self, cands: &[Point], out: &mut [f64]) {
         assert!(cands.len() <= BATCH && out.len() >= cands.len());
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            return unsafe { self.eval_batch_avx2(cands, out) };
+        }
+        self.eval_batch_lanes(cands, out);
+    }
+
+    /// [`LossEvaluator::eval_batch`] with 8-wide vectors (one lane per candidate): the same
+    /// code, so the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn eval_batch_avx2(&self, cands: &[Point], out: &mut [f64]) {
+        self.eval_batch_lanes(cands, out);
+    }
+
+    /// The body of [`LossEvaluator::eval_batch`], inlined into each vector width.
+    #[inline(always)]
+    fn eval_batch_lanes(&self, cands: &[Point], out: &mut [f64]) {
         let m = cands.len();
         if m == 0 {
             return;
@@ -517,6 +612,7 @@ impl LossEvaluator {
     }
 
     /// `eval_batch` for v0: every edge moves with it (edge j runs from the candidate to v_{j+1}).
+    #[inline(always)]
     fn eval_batch_v0(&self, cands: &[Point], out: &mut [f64]) {
         let (m, n) = (cands.len(), self.n);
         // As in `eval_batch`: unused lanes repeat the last candidate.
@@ -735,17 +831,73 @@ mod tests {
         assert_eq!(loss(&[], &graph()).unwrap().total, 0.0);
     }
 
+    /// A curve of `len` points through a 4 x 6 x 1 cm box.
+    fn curve(len: usize) -> Vec<Point> {
+        (0..len)
+            .map(|i| {
+                let t = i as f32 * 0.618;
+                [
+                    (t * 1.3).sin() * 0.02,
+                    (t * 0.7).cos() * 0.03,
+                    0.3 + (t * 2.1).sin() * 0.004,
+                ]
+            })
+            .collect()
+    }
+
+    /// The 8 nearest candidates of `v` (not itself) and their radius, as the search takes them.
+    fn nearest_eight(pts: &[Point], v: &Point) -> (Vec<usize>, f32) {
+        let mut near: Vec<usize> = (0..pts.len()).collect();
+        near.sort_by(|&a, &b| d2(&pts[a], v).total_cmp(&d2(&pts[b], v)));
+        let cands = near[1..9].to_vec();
+        let radius = d2(&pts[cands[7]], v).sqrt();
+        (cands, radius)
+    }
+
+    /// The dispatched code (8-wide AVX2 on an x86_64 that has it) and the portable code
+    /// take the same decisions and give the same sums, bit for bit; a cloud that is not a
+    /// whole number of lanes included.
+    #[test]
+    fn vector_widths_agree_bit_for_bit() {
+        let pts = curve(403);
+        for n in [2usize, 3, 4, 7] {
+            let verts: Vec<Point> = (0..=n).map(|i| pts[i * 41 % pts.len()]).collect();
+            for q in 0..=n {
+                let (cands, radius) = nearest_eight(&pts, &verts[q]);
+                let (mut a, mut b) = (LossEvaluator::new(), LossEvaluator::new());
+                a.prepare_within(&pts, &verts, q, radius);
+                b.prepare_within_lanes(&pts, &verts, q, radius);
+                assert_eq!(a.pts, b.pts, "n={n} q={q}");
+                assert_eq!(a.other_v, b.other_v, "n={n} q={q}");
+                assert_eq!(a.other_e, b.other_e, "n={n} q={q}");
+                assert_eq!(
+                    format!("{:?}", a.base),
+                    format!("{:?}", b.base),
+                    "n={n} q={q}"
+                );
+                let batch: Vec<Point> = cands.iter().map(|&c| pts[c]).collect();
+                for m in [8, 5] {
+                    let (mut oa, mut ob) = ([0f64; BATCH], [0f64; BATCH]);
+                    a.eval_batch(&batch[..m], &mut oa);
+                    b.eval_batch_lanes(&batch[..m], &mut ob);
+                    for c in 0..m {
+                        assert_eq!(oa[c].to_bits(), ob[c].to_bits(), "n={n} q={q} c={c}");
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn fast_evaluator_equals_full_loss() {
-        let mut pts = Vec::new();
-        for i in 0..400 {
-            let t = i as f32 * 0.618;
-            pts.push([
-                (t * 1.3).sin() * 0.02,
-                (t * 0.7).cos() * 0.03,
-                0.3 + (t * 2.1).sin() * 0.004,
-            ]);
+        // 403: the last lanes of the bounded pass hold fewer points.
+        for pts in [curve(400), curve(403)] {
+            fast_evaluator_equals_full_loss_on(&pts);
         }
+    }
+
+    fn fast_evaluator_equals_full_loss_on(pts: &[Point]) {
+        let pts = pts.to_vec();
         for n in [2usize, 3, 4, 7] {
             let mut verts: Vec<Point> = (0..=n).map(|i| pts[i * 37 % pts.len()]).collect();
             let mut ev = LossEvaluator::new();
@@ -760,10 +912,8 @@ mod tests {
                 }
                 // Bounded to the 8 nearest candidates: the same values up to the order of the
                 // sums, and fewer points visited.
-                let mut near: Vec<usize> = (0..pts.len()).collect();
-                near.sort_by(|&a, &b| d2(&pts[a], &verts[q]).total_cmp(&d2(&pts[b], &verts[q])));
-                let cands = &near[1..9];
-                let radius = d2(&pts[cands[7]], &verts[q]).sqrt();
+                let (cands, radius) = nearest_eight(&pts, &verts[q]);
+                let cands = &cands[..];
                 ev.prepare_within(&pts, &verts, q, radius);
                 assert!(
                     q == 0 || ev.affected() < pts.len(),

@@ -246,6 +246,10 @@ pub struct Estimate {
     pub fits: usize,
     /// Fits again after a trim (0..=[`MAX_TRIM_ROUNDS`]) that are reported.
     pub refits: usize,
+    /// The start hypothesis whose fit is reported, as an index into the order they are tried
+    /// in (`hypotheses`: 0 the rooted geodesic start, 1 the unrooted, 2 the tips, 3 the
+    /// axis, 4 the rooted with spare arms; 0 with a single start). None for PCA.
+    pub hypothesis: Option<usize>,
     /// Why the search stopped (None for PCA).
     pub stop: Option<Stop>,
     /// True when the time budget or the iteration limit cut the search short.
@@ -808,6 +812,7 @@ impl PoseEstimator {
             searches: 0,
             fits: 0,
             refits: 0,
+            hypothesis: None,
             stop: None,
             truncated: false,
             trimmed: 0,
@@ -842,6 +847,7 @@ impl PoseEstimator {
                 let (fit, i) =
                     self.best_of_starts(cloud, &axes, params, hypotheses, deadline, lead, &mut est);
                 won = i;
+                est.hypothesis = Some(i);
                 self.report(points, cloud, params, hypotheses.len() > 1, fit, &mut est);
             }
         }
@@ -1213,7 +1219,20 @@ mod tests {
                 )
                 .unwrap();
             assert_eq!((one.fits, one.refits), (1, 0), "cloud {i}");
+            // One fit: the first hypothesis, the rooted geodesic start, is the one reported.
+            assert_eq!(one.hypothesis, Some(0), "cloud {i}");
             assert!(!one.truncated);
+            // The hypothesis named is one of those fitted: without a refit they run in
+            // order, so one of the first `fits`.
+            let h = free.hypothesis.expect("OPVSM names its hypothesis");
+            assert!(h < 5, "cloud {i}: hypothesis {h}");
+            if free.refits == 0 {
+                assert!(
+                    h < free.fits,
+                    "cloud {i}: hypothesis {h} of {} fits",
+                    free.fits
+                );
+            }
             let five = e
                 .estimate(
                     &c,

@@ -346,11 +346,35 @@ fn densest_ray(
             }
         }
     }
+    densest_of(dirs, core)
+}
+
+/// The direction of `dirs` with the highest smooth count of the points `core` (offsets from
+/// the stem's end, coordinate by coordinate), the first on ties: [`densest_ray`]'s counting,
+/// in 4-wide f64 vectors where the CPU has AVX2 (the same code, so the same bits).
+fn densest_of(dirs: &[Vector3<f64>], core: &[Vec<f64>; 3]) -> Option<Vector3<f64>> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        return unsafe { densest_of_avx2(dirs, core) };
+    }
+    densest_of_lanes(dirs, core)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn densest_of_avx2(dirs: &[Vector3<f64>], core: &[Vec<f64>; 3]) -> Option<Vector3<f64>> {
+    densest_of_lanes(dirs, core)
+}
+
+/// The body of [`densest_of`], inlined into each vector width.
+#[inline(always)]
+fn densest_of_lanes(dirs: &[Vector3<f64>], core: &[Vec<f64>; 3]) -> Option<Vector3<f64>> {
     // A smooth count per direction (weight 1 on the axis, 0 at the radius), so that a point
     // moved by rounding does not flip the choice. Directions go in lanes of RAY_LANES, each
     // lane summing its points in the cloud's order with nalgebra's arithmetic (`u.dot(d)`,
     // `(u - d s)^2`) written out: the same sums bit for bit, but vectorised across lanes.
-    let [cx, cy, cz] = &*core;
+    let [cx, cy, cz] = core;
     let mut best = (0.0f64, None);
     for chunk in dirs.chunks(RAY_LANES) {
         let lane = |c: usize| chunk[c.min(chunk.len() - 1)];
