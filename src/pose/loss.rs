@@ -437,9 +437,9 @@ impl LossEvaluator {
         self.other_v.clear();
         self.other_e.clear();
         let bounded = radius.is_finite();
-        // Points in lanes of BATCH: the distances are computed lane by lane as `d2`,
-        // `Edge::dist2_inside` and `Edge::dist2_segment` compute them (the same operations,
-        // so the same bits), then each point is summed or kept in cloud order.
+        // Points in lanes of BATCH, coordinate by coordinate (so the distances below, `d2`
+        // and the `Edge` methods on each lane's point, vectorise across lanes), then each
+        // point is summed or kept in cloud order.
         for chunk in points.chunks(BATCH) {
             let m = chunk.len();
             // Unused lanes repeat the last point and are ignored.
@@ -454,8 +454,7 @@ impl LossEvaluator {
                     continue;
                 }
                 for c in 0..BATCH {
-                    let (dx, dy, dz) = (px[c] - v[0], py[c] - v[1], pz[c] - v[2]);
-                    let d = dx * dx + dy * dy + dz * dz;
+                    let d = d2(&[px[c], py[c], pz[c]], v);
                     let take = d < dv2[c];
                     dv2[c] = if take { d } else { dv2[c] };
                     iv[c] = if take { i as u8 } else { iv[c] };
@@ -469,14 +468,7 @@ impl LossEvaluator {
                         continue;
                     }
                     for c in 0..BATCH {
-                        let (wx, wy, wz) = (px[c] - e.a[0], py[c] - e.a[1], pz[c] - e.a[2]);
-                        let t = (wx * e.e[0] + wy * e.e[1] + wz * e.e[2]) * e.inv_len2;
-                        let (qx, qy, qz) = (wx - t * e.e[0], wy - t * e.e[1], wz - t * e.e[2]);
-                        let d = if t > 0.0 && t < 1.0 {
-                            qx * qx + qy * qy + qz * qz
-                        } else {
-                            f32::INFINITY
-                        };
+                        let d = e.dist2_inside(&[px[c], py[c], pz[c]]);
                         let take = d < de2[c];
                         de2[c] = if take { d } else { de2[c] };
                         je[c] = if take { j as u8 } else { je[c] };
@@ -485,17 +477,11 @@ impl LossEvaluator {
             }
             let mut skip = [false; BATCH];
             if bounded {
-                let mut near2: [f32; BATCH] = std::array::from_fn(|c| {
-                    let (dx, dy, dz) = (px[c] - vq[0], py[c] - vq[1], pz[c] - vq[2]);
-                    dx * dx + dy * dy + dz * dz
-                });
+                let mut near2: [f32; BATCH] =
+                    std::array::from_fn(|c| d2(&[px[c], py[c], pz[c]], &vq));
                 for e in &edges[moving.clone()] {
                     for c in 0..BATCH {
-                        let (wx, wy, wz) = (px[c] - e.a[0], py[c] - e.a[1], pz[c] - e.a[2]);
-                        let t = ((wx * e.e[0] + wy * e.e[1] + wz * e.e[2]) * e.inv_len2)
-                            .clamp(0.0, 1.0);
-                        let (qx, qy, qz) = (wx - t * e.e[0], wy - t * e.e[1], wz - t * e.e[2]);
-                        near2[c] = near2[c].min(qx * qx + qy * qy + qz * qz);
+                        near2[c] = near2[c].min(e.dist2_segment(&[px[c], py[c], pz[c]]));
                     }
                 }
                 for c in 0..BATCH {
@@ -897,24 +883,23 @@ mod tests {
     }
 
     fn fast_evaluator_equals_full_loss_on(pts: &[Point]) {
-        let pts = pts.to_vec();
         for n in [2usize, 3, 4, 7] {
             let mut verts: Vec<Point> = (0..=n).map(|i| pts[i * 37 % pts.len()]).collect();
             let mut ev = LossEvaluator::new();
             for q in 0..=n {
-                ev.prepare(&pts, &verts, q);
-                for c in [5usize, 77, 150, 301, i_of(&pts, &verts[q])] {
+                ev.prepare(pts, &verts, q);
+                for c in [5usize, 77, 150, 301, i_of(pts, &verts[q])] {
                     let mut vs = verts.clone();
                     vs[q] = pts[c];
-                    let full = loss(&pts, &vs).unwrap().total;
+                    let full = loss(pts, &vs).unwrap().total;
                     let fast = ev.eval(pts[c]);
                     assert_eq!(full.to_bits(), fast.to_bits(), "n={n} q={q} c={c}");
                 }
                 // Bounded to the 8 nearest candidates: the same values up to the order of the
                 // sums, and fewer points visited.
-                let (cands, radius) = nearest_eight(&pts, &verts[q]);
+                let (cands, radius) = nearest_eight(pts, &verts[q]);
                 let cands = &cands[..];
-                ev.prepare_within(&pts, &verts, q, radius);
+                ev.prepare_within(pts, &verts, q, radius);
                 assert!(
                     q == 0 || ev.affected() < pts.len(),
                     "n={n} q={q}: nothing bounded"
@@ -939,7 +924,7 @@ mod tests {
                 for &c in cands {
                     let mut vs = verts.clone();
                     vs[q] = pts[c];
-                    let full = loss(&pts, &vs).unwrap().total;
+                    let full = loss(pts, &vs).unwrap().total;
                     let fast = ev.eval(pts[c]);
                     assert!(
                         (full - fast).abs() <= 1e-12 * full.abs(),
