@@ -343,7 +343,7 @@ fn denoised_poses_follow_a_translation() {
     assert!(worst.0 < 3e-3 && worst.1 < 10.0, "{worst:?}");
 }
 
-/// Set 7 (1 mm noise), cloud 689: a 13 mm stem beside a 33 mm leaf, seen at 0.48 m (170
+/// Set 2000 (2 mm noise), cloud 42: an 8 mm stem beside a 44 mm leaf, seen at 0.30 m (693
 /// points after the voxel filter). Fitted with three arms, the search covers the leaf with
 /// two and leaves the stem without one, so every stem choice takes the leaf (Z off by more
 /// than 90 degrees). The last hypothesis's spare arm gives the stem its own. (A pinned case:
@@ -351,7 +351,14 @@ fn denoised_poses_follow_a_translation() {
 /// comparing `eval-pose --spare-arms 0` with the default, see docs/pose.md.)
 #[test]
 fn a_spare_arm_gives_a_short_stem_beside_a_wide_leaf_its_arm() {
-    let c = generate_one(7, 689, &CloudSynthParams::default());
+    let c = generate_one(
+        2000,
+        42,
+        &CloudSynthParams {
+            noise_mm: 2.0,
+            ..Default::default()
+        },
+    );
     let truth = teabud::pose::Pose::from_vertices(&c.vertices).unwrap();
     let mut e = PoseEstimator::new();
     let without = PoseParams {

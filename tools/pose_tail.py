@@ -9,7 +9,7 @@ hypothesis the reported pose came from.
     python3 tools/pose_tail.py /tmp/above.jsonl [--method opvsm] [--over 5]
 
 Prints the time quantiles, then per number of fits (per refit count, per winning hypothesis:
-0 rooted geodesic, 1 unrooted, 2 tips, 3 axis, 4 with a spare arm) the clouds, their
+0 rooted geodesic, 1 tips, 2 rooted geodesic with a spare arm) the clouds, their
 share of all the time, their mean and largest time and how many of them are correct, and
 what share of the clouds and of the time lies over `--over` ms. Times are one machine's, as
 measured: compare runs made one after the other. No dependencies beyond Python.

@@ -32,11 +32,10 @@ crate::section! {
         pub max_iterations: usize = 20_000;
         /// The most start hypotheses fitted per bud, over the first fit and the trim's refits:
         /// a bound on the pose's work that is the same on any machine, unlike the time
-        /// budget. 15, five hypotheses in each of the three fits, bounds nothing; 5 lets a
+        /// budget. 9, three hypotheses in each of the three fits, bounds nothing; 3 lets a
         /// refit run only when the first fit left fits over: the slowest poses (a refit
-        /// after every hypothesis) go, for about half a point fewer correct poses on rendered
-        /// frames (docs/pose.md, the tail). At least 1.
-        pub max_fits: usize = 15;
+        /// after every hypothesis) go (docs/pose.md, the tail). At least 1.
+        pub max_fits: usize = 9;
         /// Start of the search: hypotheses, geodesic, tips, axis, multi, or the paper's:
         /// paper (equal spacing in point order), paper-axis (equal spacing along the
         /// principal axis).

@@ -39,11 +39,11 @@ pub enum Init {
     Geodesic,
     /// Ours: every start above (geodesic, tips, axis both ways); the lowest final loss wins.
     Multi,
-    /// Ours: up to four hypotheses (geodesic rooted at the lowest point, geodesic unrooted,
-    /// tips, axis), each searched and refined to a pose, tried in that order until one's stem
-    /// is confidently supported by the cloud, then the first again with spare arms
-    /// ([`crate::pose::PoseParams::spare_arms`]); the best supported wins
-    /// ([`crate::pose::refine::stem_support`]). Handled by the estimator.
+    /// Ours: up to three hypotheses (geodesic rooted at the lowest point, tips, then the
+    /// geodesic again with spare arms, [`crate::pose::PoseParams::spare_arms`]), each searched
+    /// and refined to a pose, tried in that order until one's stem is confidently supported
+    /// by the cloud; the best supported wins ([`crate::pose::refine::stem_support`]).
+    /// Handled by the estimator.
     Hypotheses,
 }
 
@@ -128,8 +128,8 @@ pub struct Geodesic {
     dist: Vec<[f32; GEO_TIPS]>,
     heap: NodeHeap,
     /// Distances of the runs already made on the built graph, by source: the hypotheses'
-    /// starts on one cloud often share sources (the unrooted start's tips are usually the
-    /// rooted one's), and a run from the same source gives the same distances.
+    /// starts on one cloud share sources (the spare-arm start's first tips are the rooted
+    /// start's), and a run from the same source gives the same distances.
     runs: Vec<(u32, Vec<f32>)>,
     /// How many entries of `runs` belong to the built graph (the rest are spare buffers).
     runs_valid: usize,

@@ -203,7 +203,7 @@ const ROOTED_STEM_WEIGHT: f64 = 0.5;
 
 /// Stem support (see [`refine::stem_support`], -2..2) at which a hypothesis is accepted
 /// without trying the next. Measured on the tuning sets: from 1.0 to 1.4 the accuracy of
-/// trying all four is kept and the median time falls from 5.5 to about 2.1 ms.
+/// trying every hypothesis is kept and the median time falls from 5.5 to about 2.1 ms.
 const CONFIDENT_STEM_SUPPORT: f64 = 1.2;
 
 /// A hypothesis fitted with spare arms must have a stem supported by this much more than
@@ -247,8 +247,8 @@ pub struct Estimate {
     /// Fits again after a trim (0..=[`MAX_TRIM_ROUNDS`]) that are reported.
     pub refits: usize,
     /// The start hypothesis whose fit is reported, as an index into the order they are tried
-    /// in (`hypotheses`: 0 the rooted geodesic start, 1 the unrooted, 2 the tips, 3 the
-    /// axis, 4 the rooted with spare arms; 0 with a single start). None for PCA.
+    /// in (`hypotheses`: 0 the rooted geodesic start, 1 the tips, 2 the rooted with spare
+    /// arms; 0 with a single start). None for PCA.
     pub hypothesis: Option<usize>,
     /// Why the search stopped (None for PCA).
     pub stop: Option<Stop>,
@@ -291,9 +291,8 @@ pub struct PoseEstimator {
     /// Start hypotheses the estimate may still fit ([`PoseParams::max_fits`]).
     fits_left: usize,
     /// This cloud's searches so far, by start: the hypotheses often begin from the same
-    /// vertex set (the unrooted geodesic start's tips are usually the rooted one's, and the
-    /// Euclidean tips often the same points), and a search from the same start on the same
-    /// cloud is the same search.
+    /// vertex set (the Euclidean tips can be the geodesic ones), and a search from the same
+    /// start on the same cloud is the same search.
     searched: Vec<(search::VertexIndices, search::SearchOutcome)>,
     /// This cloud's refinements so far, by the vertices they started from (after the stem
     /// choice): the same vertices give the same refined pose, vertices and support.
@@ -828,19 +827,19 @@ impl PoseEstimator {
             }
             Method::Opvsm => {
                 let single = [(params.init, params.up, 0)];
-                // The hypotheses in order: four starts, then the first again with spare arms.
-                // (All four with spares: +0.1 point on one of four sets, -0.1 on another, for
-                // up to three more searches per hard cloud.)
+                // The hypotheses in order: the rooted geodesic start, the Euclidean tips,
+                // then the first again with spare arms. (Two more starts, the geodesic
+                // without up and the principal axis, changed the correct poses by -7 to +1
+                // on each of seven tuning sets, -8 of 2 400 in all, for a third more time
+                // at the p99; all three with spares: within 0.1 point.)
                 let all = [
                     (init::Init::Geodesic, params.up, 0),
-                    (init::Init::Geodesic, [0.0; 3], 0),
                     (init::Init::Tips, params.up, 0),
-                    (init::Init::Axis, params.up, 0),
                     (init::Init::Geodesic, params.up, params.spare_arms),
                 ];
                 let hypotheses: &[(init::Init, [f64; 3], usize)] =
                     match (params.init, params.spare_arms) {
-                        (init::Init::Hypotheses, 0) => &all[..4],
+                        (init::Init::Hypotheses, 0) => &all[..2],
                         (init::Init::Hypotheses, _) => &all,
                         _ => &single,
                     };
@@ -1203,7 +1202,7 @@ mod tests {
         for i in 0..60 {
             let c = generate_one(2000, i, &synth).points;
             let free = e.estimate(&c, &unbounded).unwrap();
-            // The default bounds nothing: five hypotheses in each of the three fits.
+            // The default bounds nothing: three hypotheses in each of the three fits.
             let default = PoseParams {
                 max_fits: PoseParams::default().max_fits,
                 ..unbounded
@@ -1225,7 +1224,7 @@ mod tests {
             // The hypothesis named is one of those fitted: without a refit they run in
             // order, so one of the first `fits`.
             let h = free.hypothesis.expect("OPVSM names its hypothesis");
-            assert!(h < 5, "cloud {i}: hypothesis {h}");
+            assert!(h < 3, "cloud {i}: hypothesis {h}");
             if free.refits == 0 {
                 assert!(
                     h < free.fits,
@@ -1233,23 +1232,23 @@ mod tests {
                     free.fits
                 );
             }
-            let five = e
+            let three = e
                 .estimate(
                     &c,
                     &PoseParams {
-                        max_fits: 5,
+                        max_fits: 3,
                         ..unbounded
                     },
                 )
                 .unwrap();
-            assert!(five.fits <= 5, "cloud {i}: {} fits", five.fits);
-            if free.fits <= 5 {
-                assert_eq!(five.pose, free.pose, "cloud {i}: the bound not reached");
+            assert!(three.fits <= 3, "cloud {i}: {} fits", three.fits);
+            if free.fits <= 3 {
+                assert_eq!(three.pose, free.pose, "cloud {i}: the bound not reached");
             } else {
                 bound += 1;
             }
         }
-        assert!(bound > 0, "no cloud of the 60 needed more than five fits");
+        assert!(bound > 0, "no cloud of the 60 needed more than three fits");
         let bad = PoseParams {
             max_fits: 0,
             ..unbounded
