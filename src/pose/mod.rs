@@ -831,7 +831,7 @@ impl PoseEstimator {
                 // then the first again with spare arms. (Two more starts, the geodesic
                 // without up and the principal axis, changed the correct poses by -7 to +1
                 // on each of seven tuning sets, -8 of 2 400 in all, for a third more time
-                // at the p99; all three with spares: within 0.1 point.)
+                // at the p99.)
                 let all = [
                     (init::Init::Geodesic, params.up, 0),
                     (init::Init::Tips, params.up, 0),
