@@ -664,7 +664,7 @@ impl PoseEstimator {
         params: &PoseParams,
     ) -> Result<Estimate, EstimateError> {
         self.fits_left = params.max_fits;
-        let (mut best, mut won) = self.estimate_once(points, params, None)?;
+        let mut best = self.estimate_once(points, params, None)?;
         if params.trim <= 0.0 || params.method != Method::Opvsm {
             return Ok(best);
         }
@@ -697,10 +697,10 @@ impl PoseEstimator {
             let kept = std::mem::take(&mut self.trimmed);
             // The refit tries the start that won the standing fit first: the trimmed cloud
             // is mostly the same shoot, so it is usually confident at once.
-            let refit = self.estimate_once(&kept, &again, Some(won));
+            let refit = self.estimate_once(&kept, &again, best.hypothesis);
             self.trimmed = kept;
             match refit {
-                Ok((mut next, next_won)) if !next.truncated => {
+                Ok(mut next) if !next.truncated => {
                     next.points_in = points_in;
                     next.iterations += best.iterations;
                     next.searches += best.searches;
@@ -709,7 +709,6 @@ impl PoseEstimator {
                     next.trimmed = best.trimmed + dropped;
                     next.elapsed += best.elapsed;
                     best = next;
-                    won = next_won;
                     std::mem::swap(&mut self.trim_source, &mut self.trimmed);
                 }
                 // A refit that failed or was cut short: the fit before it stands.
@@ -723,16 +722,15 @@ impl PoseEstimator {
     }
 
     /// One fit of the bud in `points` (no trimming); `lead` is the index of the start
-    /// hypothesis to try first (the others follow in their order). Returns the estimate and
-    /// the index of the hypothesis whose fit it reports (0 with a single start).
+    /// hypothesis to try first (the others follow in their order); the estimate names the
+    /// hypothesis whose fit it reports ([`Estimate::hypothesis`]).
     fn estimate_once(
         &mut self,
         points: &[Point],
         params: &PoseParams,
         lead: Option<usize>,
-    ) -> Result<(Estimate, usize), EstimateError> {
+    ) -> Result<Estimate, EstimateError> {
         let start = params.clock.now();
-        let mut won = 0;
         params.validate().map_err(EstimateError::Params)?;
         let deadline = start + params.budget;
         let need = params.n + 1;
@@ -845,7 +843,6 @@ impl PoseEstimator {
                     };
                 let (fit, i) =
                     self.best_of_starts(cloud, &axes, params, hypotheses, deadline, lead, &mut est);
-                won = i;
                 est.hypothesis = Some(i);
                 self.report(points, cloud, params, hypotheses.len() > 1, fit, &mut est);
             }
@@ -854,7 +851,7 @@ impl PoseEstimator {
         est.elapsed = params.clock.now().saturating_sub(start);
         self.cloud = owned;
         self.denoised = denoised_points;
-        Ok((est, won))
+        Ok(est)
     }
 
     /// Steps 3-4: the search from each start hypothesis in turn (`lead` first), until one
