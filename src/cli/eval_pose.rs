@@ -4,6 +4,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Args;
 use teabud::cloud::ply;
+use teabud::cloud::voxel::VoxelFilter;
 use teabud::eval::{GroundTruth, Summary, Trial, summarise};
 use teabud::pose::init::Init;
 use teabud::pose::refine::Refine;
@@ -42,6 +43,12 @@ pub struct EvalPoseCmd {
     /// stem (for studying which clouds a change wins or loses).
     #[arg(long = "per-cloud", value_name = "OUT.jsonl")]
     per_cloud: Option<PathBuf>,
+    /// Hand each estimate the cloud as the service's extraction does: voxel-filtered on
+    /// `--voxel` and capped at `--max-points` first (outside the timed estimate). Without it
+    /// the estimate takes the whole PLY, up to thousands of points, and its own denoising
+    /// and voxel filter run on all of them.
+    #[arg(long)]
+    extracted: bool,
     #[command(flatten)]
     pose: PoseArgs,
 }
@@ -101,7 +108,19 @@ impl EvalPoseCmd {
             } else {
                 None
             };
-            clouds.push((pts, truth, up));
+            let points = if self.extracted {
+                let mut out = Vec::new();
+                VoxelFilter::new().filter_capped(
+                    &pts.points,
+                    self.pose.voxel,
+                    self.pose.max_points,
+                    &mut out,
+                );
+                out
+            } else {
+                pts.points
+            };
+            clouds.push((points, truth, up));
         }
         let mut est = PoseEstimator::new();
         let mut summaries: Vec<Summary> = Vec::new();
@@ -115,7 +134,7 @@ impl EvalPoseCmd {
                     up_measured: params.up_measured || up.is_some(),
                     ..params
                 };
-                let result = est.estimate(&pts.points, &params);
+                let result = est.estimate(pts, &params);
                 let trial = Trial::of(&result, truth);
                 if self.per_cloud.is_some() {
                     let d = trial.deviation;

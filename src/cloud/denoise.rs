@@ -13,6 +13,8 @@ use super::Point;
 #[derive(Debug, Default, Clone)]
 pub struct RayMedian {
     keyed: Vec<(u64, u32)>,
+    /// Sort scratch: each ray's cell key, its coordinates ([`super::order_bits`]), its index.
+    sorting: Vec<(u64, [u32; 3], u32)>,
     rays: Vec<[f32; 3]>,
     window: Vec<f32>,
     /// Per cell: its run of `keyed`, its candidate spans and the median range of its first
@@ -55,29 +57,28 @@ impl RayMedian {
         let mid = self.window.len() / 2;
         let z_med = *self.window.select_nth_unstable_by(mid, f32::total_cmp).1;
         self.cell = radius / z_med;
-        self.keyed.clear();
+        // By cell, then by the ray itself, so the order (and any subsample of a cell) does not
+        // depend on the order of the input points (the index decides only between equal rays,
+        // whose medians are the same).
+        self.sorting.clear();
         for (i, r) in self.rays.iter().enumerate() {
             if r[2].is_finite() {
-                self.keyed.push((self.key_of(r, 0, 0), i as u32));
+                let key = self.key_of(r, 0, 0);
+                self.sorting
+                    .push((key, super::point_order_bits(r), i as u32));
             }
         }
-        // By cell, then by the ray itself, so the order (and any subsample of a cell) does not
-        // depend on the order of the input points.
-        let rays = &self.rays;
-        self.keyed.sort_unstable_by(|a, b| {
-            let (ra, rb) = (&rays[a.1 as usize], &rays[b.1 as usize]);
-            a.0.cmp(&b.0)
-                .then(ra[0].total_cmp(&rb[0]))
-                .then(ra[1].total_cmp(&rb[1]))
-                .then(ra[2].total_cmp(&rb[2]))
-        });
+        self.sorting.sort_unstable();
+        self.keyed.clear();
+        self.keyed
+            .extend(self.sorting.iter().map(|&(key, _, i)| (key, i)));
         true
     }
 
     fn key_of(&self, r: &[f32; 3], da: i64, db: i64) -> u64 {
         let (ia, ib) = (
-            (r[0] / self.cell).floor() as i64,
-            (r[1] / self.cell).floor() as i64,
+            super::floor(r[0] / self.cell) as i64,
+            super::floor(r[1] / self.cell) as i64,
         );
         (((ia + da + BIAS) as u64) << 32) | ((ib + db + BIAS) as u64 & 0xFFFF_FFFF)
     }

@@ -182,21 +182,43 @@ impl CellGrid {
     /// every point, each pair of points in neighbouring cells is proposed exactly once (half
     /// the work of a symmetric graph built from both ends).
     #[inline]
-    pub fn for_each_later_candidate(&self, i: usize, mut f: impl FnMut(u32, &Point)) {
+    pub fn for_each_later_candidate(&self, i: usize, f: impl FnMut(u32, &Point)) {
+        self.for_each_later_candidate_within(i, 1, f);
+    }
+
+    /// As [`CellGrid::for_each_later_candidate`], over the cells up to `reach` cells away on
+    /// each axis: a grid built for radius r / `reach` proposes the later neighbours within r
+    /// from a smaller box ((2 reach + 1)^3 cells of r / reach: 58 % of the 27 cells' volume
+    /// at reach 2).
+    #[inline]
+    pub fn for_each_later_candidate_within(
+        &self,
+        i: usize,
+        reach: u32,
+        mut f: impl FnMut(u32, &Point),
+    ) {
         let first = self.slot[i] as usize + 1;
         let c = self.coords[i];
         let [nx, ny, nz] = self.dims;
-        let x0 = c[0].saturating_sub(1) as usize;
-        let x1 = (c[0] as usize + 1).min(nx - 1);
-        for z in c[2].saturating_sub(1) as usize..=(c[2] as usize + 1).min(nz - 1) {
-            for y in c[1].saturating_sub(1) as usize..=(c[1] as usize + 1).min(ny - 1) {
+        let x0 = c[0].saturating_sub(reach) as usize;
+        let x1 = (c[0] as usize + reach as usize).min(nx - 1);
+        let (y0, y1) = (
+            c[1].saturating_sub(reach) as usize,
+            (c[1] as usize + reach as usize).min(ny - 1),
+        );
+        for z in c[2].saturating_sub(reach) as usize..=(c[2] as usize + reach as usize).min(nz - 1)
+        {
+            for y in y0..=y1 {
                 let row = (z * ny + y) * nx;
                 let (s, e) = (
                     (self.starts[row + x0] as usize).max(first),
                     self.starts[row + x1 + 1] as usize,
                 );
-                for k in s..e {
-                    f(self.order[k], &self.sorted[k]);
+                for (&n, p) in self.order[s.min(e)..e]
+                    .iter()
+                    .zip(&self.sorted[s.min(e)..e])
+                {
+                    f(n, p);
                 }
             }
         }
@@ -229,6 +251,35 @@ impl CellGrid {
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn later_candidates_within_two_half_cells_propose_each_pair_within_r_once() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let points: Vec<Point> = (0..800)
+            .map(|_| [0, 1, 2].map(|_| rng.random_range(-0.01f32..0.01)))
+            .collect();
+        let r = 0.004f32;
+        let mut grid = CellGrid::new();
+        grid.build(&points, f64::from(r) / 2.0);
+        let mut pairs = std::collections::BTreeSet::new();
+        for i in 0..points.len() {
+            grid.for_each_later_candidate_within(i, 2, |j, q| {
+                assert_eq!(*q, points[j as usize]);
+                let key = (i.min(j as usize), i.max(j as usize));
+                assert!(i != j as usize && pairs.insert(key), "pair {key:?} twice");
+            });
+        }
+        let mut within = 0;
+        for i in 0..points.len() {
+            for j in i + 1..points.len() {
+                if crate::cloud::dist2(&points[i], &points[j]) <= r * r {
+                    within += 1;
+                    assert!(pairs.contains(&(i, j)), "{i}-{j} missed");
+                }
+            }
+        }
+        assert!(within > 1000, "{within} pairs within r: too sparse to test");
+    }
 
     #[test]
     fn later_candidates_propose_each_neighbour_pair_once() {

@@ -41,15 +41,25 @@ pub struct VoxelOutcome {
 /// A voxel filter with reusable scratch buffers (no allocation per frame once warm).
 #[derive(Debug, Default, Clone)]
 pub struct VoxelFilter {
-    scratch: Vec<Entry>,
+    /// The kept entry of each occupied cell, in the order the cells were first met.
+    cells: Vec<Entry>,
+    /// Open-addressing table from a cell's key to its place in `cells` ([`EMPTY`]: none).
+    table: Vec<u32>,
 }
 
-#[derive(Debug, Clone, Copy)]
+/// A point's cell, then its distance to the cell's centre and its coordinates, as integers
+/// ([`super::order_bits`]): the least entry of a cell in this field order is the point the
+/// cell keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 struct Entry {
     key: u64,
-    d2: f32,
+    d2: u32,
+    coords: [u32; 3],
     index: u32,
 }
+
+/// An empty slot of [`VoxelFilter::table`].
+const EMPTY: u32 = u32::MAX;
 
 impl VoxelFilter {
     /// A filter with empty scratch buffers.
@@ -61,12 +71,26 @@ impl VoxelFilter {
     ///
     /// Non-finite points are skipped. `cell` must be positive and finite.
     pub fn filter(&mut self, points: &[Point], cell: [f32; 3], out: &mut Vec<Point>) {
-        out.clear();
+        self.grid(points, cell);
+        self.emit(points, out);
+    }
+
+    /// Fills `cells` with each occupied cell's kept entry; returns how many cells there are.
+    /// One pass with a hash table: a cell's entry is replaced by a lesser one (nearer the
+    /// centre, ties by the coordinates; the index decides only between equal points, which
+    /// give the same output), so the result does not depend on the order of the points.
+    fn grid(&mut self, points: &[Point], cell: [f32; 3]) -> usize {
+        self.cells.clear();
         let Some(corner) = min_corner(points) else {
-            return;
+            return 0;
         };
         let min = [0, 1, 2].map(|a| corner[a] - 0.5 * cell[a]);
-        self.scratch.clear();
+        // At most half full, so probes stay short.
+        let size = (2 * points.len()).next_power_of_two().max(16);
+        self.table.clear();
+        self.table.resize(size, EMPTY);
+        let mask = size - 1;
+        let shift = 64 - size.trailing_zeros();
         for (i, p) in points.iter().enumerate() {
             if !p.iter().all(|c| c.is_finite()) {
                 continue;
@@ -75,7 +99,7 @@ impl VoxelFilter {
             let mut d2 = 0.0f32;
             for a in 0..3 {
                 let rel = (p[a] - min[a]) / cell[a];
-                let cell_index = rel.floor().max(0.0);
+                let cell_index = super::floor(rel).max(0.0);
                 // 21 bits per axis: two million cells an axis, far beyond any bud cloud; a
                 // larger extent saturates into the last cell instead of wrapping.
                 k[a] = (cell_index as u64).min((1 << 21) - 1);
@@ -83,25 +107,42 @@ impl VoxelFilter {
                 let off = (p[a] - min[a]) - centre;
                 d2 += off * off;
             }
-            self.scratch.push(Entry {
+            let e = Entry {
                 key: (k[0] << 42) | (k[1] << 21) | k[2],
-                d2,
+                d2: super::order_bits(d2),
+                coords: super::point_order_bits(p),
                 index: i as u32,
-            });
-        }
-        self.scratch.sort_unstable_by(|a, b| {
-            a.key
-                .cmp(&b.key)
-                .then(a.d2.total_cmp(&b.d2))
-                .then_with(|| cmp_point(&points[a.index as usize], &points[b.index as usize]))
-        });
-        let mut last = u64::MAX;
-        for e in &self.scratch {
-            if e.key != last {
-                out.push(points[e.index as usize]);
-                last = e.key;
+            };
+            // Fibonacci hashing: the top bits of the key times 2^64 / golden ratio.
+            let mut slot = (e.key.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> shift) as usize;
+            loop {
+                match self.table[slot] {
+                    EMPTY => {
+                        self.table[slot] = self.cells.len() as u32;
+                        self.cells.push(e);
+                        break;
+                    }
+                    c => {
+                        let kept = &mut self.cells[c as usize];
+                        if kept.key == e.key {
+                            if e < *kept {
+                                *kept = e;
+                            }
+                            break;
+                        }
+                    }
+                }
+                slot = (slot + 1) & mask;
             }
         }
+        self.cells.len()
+    }
+
+    /// The kept points of `cells` into `out`, ordered by cell (x-major).
+    fn emit(&mut self, points: &[Point], out: &mut Vec<Point>) {
+        self.cells.sort_unstable_by_key(|e| e.key);
+        out.clear();
+        out.extend(self.cells.iter().map(|e| points[e.index as usize]));
     }
 
     /// Filters on `cell`, growing the grid by [`GROWTH`] until at most `cap` points remain.
@@ -118,11 +159,13 @@ impl VoxelFilter {
         let mut size = cell;
         let mut rounds = 0;
         loop {
-            self.filter(points, size, out);
-            if out.len() <= cap {
+            // A grid over the cap is only counted.
+            if self.grid(points, size) <= cap {
+                self.emit(points, out);
                 break;
             }
             if rounds == MAX_ROUNDS {
+                self.emit(points, out);
                 // Unreachable for physical clouds; keep the promise anyway with an even,
                 // order-preserving subsample.
                 let n = out.len();
@@ -154,12 +197,6 @@ fn min_corner(points: &[Point]) -> Option<Point> {
     any.then_some(min)
 }
 
-fn cmp_point(a: &Point, b: &Point) -> std::cmp::Ordering {
-    a[0].total_cmp(&b[0])
-        .then(a[1].total_cmp(&b[1]))
-        .then(a[2].total_cmp(&b[2]))
-}
-
 /// The paper's grid: 2 mm x 2 mm x 1 mm.
 pub const PAPER_CELL: [f32; 3] = [0.002, 0.002, 0.001];
 /// The paper's cap on the cloud handed to OPVSM.
@@ -183,6 +220,68 @@ mod tests {
         let mut out = Vec::new();
         f.filter(&pts, PAPER_CELL, &mut out);
         assert_eq!(out, vec![[0.0, 0.0, 0.0], [0.0012, 0.0, 0.0]]);
+    }
+
+    /// The filter as a sort of every point by (cell, distance to the centre, coordinates),
+    /// keeping each cell's first.
+    fn by_sorting(points: &[Point], cell: [f32; 3]) -> Vec<Point> {
+        let Some(corner) = min_corner(points) else {
+            return Vec::new();
+        };
+        let min = [0, 1, 2].map(|a| corner[a] - 0.5 * cell[a]);
+        let mut keyed: Vec<(u64, f32, Point)> = points
+            .iter()
+            .filter(|p| p.iter().all(|c| c.is_finite()))
+            .map(|p| {
+                let mut key = 0u64;
+                let mut d2 = 0.0f32;
+                for a in 0..3 {
+                    let i = ((p[a] - min[a]) / cell[a]).floor().max(0.0);
+                    key = (key << 21) | (i as u64).min((1 << 21) - 1);
+                    let off = (p[a] - min[a]) - (i + 0.5) * cell[a];
+                    d2 += off * off;
+                }
+                (key, d2, *p)
+            })
+            .collect();
+        keyed.sort_by(|a, b| {
+            a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)).then_with(|| {
+                (0..3)
+                    .map(|i| a.2[i].total_cmp(&b.2[i]))
+                    .fold(std::cmp::Ordering::Equal, std::cmp::Ordering::then)
+            })
+        });
+        keyed.dedup_by_key(|e| e.0);
+        keyed.into_iter().map(|e| e.2).collect()
+    }
+
+    #[test]
+    fn hashing_keeps_what_sorting_keeps() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut f = VoxelFilter::new();
+        let mut out = Vec::new();
+        for round in 0..40 {
+            // Points on a coarse lattice (many ties on the distance to a centre, and
+            // duplicates), then noise, in clouds of 10 to 5 000 points.
+            let n = rng.random_range(10..5000);
+            let pitch = [0.0005f32, 0.001, 0.0][round % 3];
+            let pts: Vec<Point> = (0..n)
+                .map(|_| {
+                    [0, 1, 2].map(|_| {
+                        let c = rng.random_range(-0.02f32..0.02);
+                        if pitch > 0.0 {
+                            (c / pitch).round() * pitch
+                        } else {
+                            c
+                        }
+                    })
+                })
+                .collect();
+            let cell = [PAPER_CELL, [0.003, 0.003, 0.002], [0.0007, 0.0011, 0.0005]][round % 3];
+            f.filter(&pts, cell, &mut out);
+            assert_eq!(out, by_sorting(&pts, cell), "round {round}");
+        }
     }
 
     #[test]

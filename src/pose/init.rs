@@ -136,12 +136,12 @@ pub struct Geodesic {
 }
 
 impl Geodesic {
-    /// The neighbour graph in compressed rows. A cell grid a hair wider than the radius
-    /// proposes the candidates (the 27 cells around each point); the edge test is the f32
+    /// The neighbour graph in compressed rows. A cell grid of half the radius proposes the
+    /// candidates (the 125 cells around each point); the edge test is the f32
     /// `0 < d^2 <= r^2` on the point pair, so the graph does not depend on the grid.
     fn build(&mut self, cloud: &[Point]) {
         let r = GRAPH_RADIUS_M;
-        self.grid.build(cloud, f64::from(r));
+        self.grid.build(cloud, f64::from(r) / 2.0);
         // Each pair once (`for_each_later_candidate`), counted into both rows' degrees, then
         // scattered into the rows. Dijkstra's distances do not depend on the order of a
         // row's edges, only on the set.
@@ -150,7 +150,7 @@ impl Geodesic {
         self.offsets.resize(cloud.len() + 1, 0);
         for (i, p) in cloud.iter().enumerate() {
             let (pairs, offsets) = (&mut self.pairs, &mut self.offsets);
-            self.grid.for_each_later_candidate(i, |j, q| {
+            self.grid.for_each_later_candidate_within(i, 2, |j, q| {
                 let d = dist2(p, q);
                 if d <= r * r && d > 0.0 {
                     pairs.push((i as u32, j, d.sqrt()));
@@ -178,40 +178,39 @@ impl Geodesic {
     /// Dijkstra from `src` into slot `slot` of `dist` (infinity where unreachable), or a copy
     /// of an earlier run from `src` on the same graph.
     fn run(&mut self, src: u32, slot: usize) {
-        if let Some((_, done)) = self.runs[..self.runs_valid].iter().find(|r| r.0 == src) {
-            for (d, &x) in self.dist.iter_mut().zip(done) {
-                d[slot] = x;
+        let at = match self.runs[..self.runs_valid].iter().position(|r| r.0 == src) {
+            Some(at) => at,
+            None => {
+                if self.runs_valid == self.runs.len() {
+                    self.runs.push((src, Vec::new()));
+                }
+                let at = self.runs_valid;
+                let mut done = std::mem::take(&mut self.runs[at].1);
+                self.dijkstra(src, &mut done);
+                self.runs[at] = (src, done);
+                self.runs_valid += 1;
+                at
             }
-            return;
+        };
+        for (d, &x) in self.dist.iter_mut().zip(&self.runs[at].1) {
+            d[slot] = x;
         }
-        self.dijkstra(src, slot);
-        if self.runs_valid == self.runs.len() {
-            self.runs.push((src, Vec::new()));
-        }
-        let (s, keep) = &mut self.runs[self.runs_valid];
-        *s = src;
-        keep.clear();
-        keep.extend(self.dist.iter().map(|d| d[slot]));
-        self.runs_valid += 1;
     }
 
-    fn dijkstra(&mut self, src: u32, slot: usize) {
-        for d in self.dist.iter_mut() {
-            d[slot] = f32::INFINITY;
-        }
-        self.heap.reset(self.dist.len());
-        self.dist[src as usize][slot] = 0.0;
+    /// Distances from `src` over the graph into `dist`, one per node.
+    fn dijkstra(&mut self, src: u32, dist: &mut Vec<f32>) {
+        dist.clear();
+        dist.resize(self.offsets.len().saturating_sub(1), f32::INFINITY);
+        self.heap.reset(dist.len());
+        dist[src as usize] = 0.0;
         self.heap.push_or_decrease(src, 0.0);
         while let Some((du, u)) = self.heap.pop() {
-            let (a, b) = (
-                self.offsets[u as usize] as usize,
-                self.offsets[u as usize + 1] as usize,
-            );
-            for k in a..b {
-                let (v, w) = self.edges[k];
+            let row = self.offsets[u as usize] as usize..self.offsets[u as usize + 1] as usize;
+            for &(v, w) in &self.edges[row] {
                 let nd = du + w;
-                if nd < self.dist[v as usize][slot] {
-                    self.dist[v as usize][slot] = nd;
+                let dv = &mut dist[v as usize];
+                if nd < *dv {
+                    *dv = nd;
                     self.heap.push_or_decrease(v, nd);
                 }
             }

@@ -271,6 +271,8 @@ const JUNCTION_NEIGHBOURS: usize = 5;
 /// from the lower quartile lets a piece beside the stem not set the bifurcation.
 const JUNCTION_GAP_M: f64 = 0.002;
 const JUNCTION_RUN_FROM: f64 = 0.25;
+/// Heights sorted past the quartile and the rank before the rest are (see `bifurcation`).
+const SORTED_PAST_RANK: usize = 32;
 
 /// Depth noise of a D4xx lies along the viewing ray and is several times the lateral error,
 /// so the stem line is fitted with the ray component of the spread shrunk by this factor
@@ -570,33 +572,66 @@ fn bifurcation(
         lateral(w - dir * w.dot(&dir)) < reach
     };
     known.on(cloud);
-    let mut supported = |i: u32| within(i) && known.point(cloud, i);
+    let supported = |i: u32| within(i) && known.point(cloud, i);
     if count >= MIN_STEM_POINTS {
-        let rank = ((count as f64 * JUNCTION_QUANTILE) as usize)
-            .min(63)
-            .min(count - 1);
-        heights.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        // Off-stem points below a gap along the stem are not the shoot's: walk down from the
-        // lower quartile while the heights stay close, and count from there.
-        let mut lo = ((count as f64 * JUNCTION_RUN_FROM) as usize).min(count - 1);
-        while lo > 0 && heights[lo].0 - heights[lo - 1].0 <= JUNCTION_GAP_M {
-            lo -= 1;
-        }
-        let mut k = 0;
-        let mut h = heights[(lo + rank).min(count - 1)].0;
-        for &(s, i) in heights[lo..].iter() {
-            if supported(i) {
-                if k == rank {
-                    h = s;
-                    break;
-                }
-                k += 1;
-            }
-        }
-        base + dir * (h - JUNCTION_BIAS_M)
+        base + dir * (junction_height(heights, supported) - JUNCTION_BIAS_M)
     } else {
         base + dir * (v0 - base).dot(&dir)
     }
+}
+
+/// The height that marks the bifurcation among the off-stem points' `heights` along the stem
+/// line ((height, point), heights positive, at least one): the [`JUNCTION_QUANTILE`]
+/// quantile of them, counting only points that pass `supported`, from the foot of the run
+/// of close heights that holds the lower quartile (off-stem points below a gap along the
+/// stem are not the shoot's). Ties go to the lower point index.
+///
+/// Only the heights up to a little past the quartile are read as a rule: those are sorted
+/// first, the rest only when the count runs past them.
+fn junction_height(heights: &mut [(f64, u32)], mut supported: impl FnMut(u32) -> bool) -> f64 {
+    let count = heights.len();
+    let rank = ((count as f64 * JUNCTION_QUANTILE) as usize)
+        .min(63)
+        .min(count - 1);
+    let lo0 = ((count as f64 * JUNCTION_RUN_FROM) as usize).min(count - 1);
+    // `heights[..sorted]` are the least heights, in order.
+    let mut sorted = (lo0 + rank + SORTED_PAST_RANK + 1).min(count);
+    if sorted < count {
+        heights.select_nth_unstable_by_key(sorted, height_key);
+    }
+    heights[..sorted].sort_unstable_by_key(height_key);
+    let mut sort_through = |heights: &mut [(f64, u32)], at: usize| {
+        if at >= sorted {
+            heights[sorted..].sort_unstable_by_key(height_key);
+            sorted = count;
+        }
+    };
+    let mut lo = lo0;
+    while lo > 0 && heights[lo].0 - heights[lo - 1].0 <= JUNCTION_GAP_M {
+        lo -= 1;
+    }
+    let last = (lo + rank).min(count - 1);
+    sort_through(heights, last);
+    let mut h = heights[last].0;
+    let mut k = 0;
+    for at in lo..count {
+        sort_through(heights, at);
+        let (s, i) = heights[at];
+        if supported(i) {
+            if k == rank {
+                h = s;
+                break;
+            }
+            k += 1;
+        }
+    }
+    h
+}
+
+/// A sort key of (height, point) pairs with non-negative heights, whose bits order as they
+/// do: by height, then by point.
+fn height_key(e: &(f64, u32)) -> (u64, u32) {
+    (e.0.to_bits(), e.1)
 }
 
 /// Whether `q` has at least [`JUNCTION_NEIGHBOURS`] cloud points (itself included, when it
@@ -639,7 +674,12 @@ fn supported_near(
             .enumerate()
             .map(|(i, p)| (f64::from(dist2(p, from)), i as u32)),
     );
-    order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    // Only the nearest SNAP_CANDIDATES are read, so only they are sorted.
+    if order.len() > SNAP_CANDIDATES {
+        order.select_nth_unstable_by_key(SNAP_CANDIDATES - 1, height_key);
+        order.truncate(SNAP_CANDIDATES);
+    }
+    order.sort_unstable_by_key(height_key);
     // Bounded: on a cloud of strays, the scan would otherwise be quadratic.
     known.on(cloud);
     order
@@ -995,6 +1035,60 @@ mod tests {
 
     fn pose(origin: [f64; 3], z: [f64; 3]) -> Pose {
         Pose::from_axes(Vector3::from(origin), Vector3::from(z), Vector3::z()).unwrap()
+    }
+
+    /// [`junction_height`] read off the fully sorted heights.
+    fn junction_height_fully_sorted(
+        heights: &[(f64, u32)],
+        supported: impl Fn(u32) -> bool,
+    ) -> f64 {
+        let mut h = heights.to_vec();
+        h.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let count = h.len();
+        let rank = ((count as f64 * JUNCTION_QUANTILE) as usize)
+            .min(63)
+            .min(count - 1);
+        let mut lo = ((count as f64 * JUNCTION_RUN_FROM) as usize).min(count - 1);
+        while lo > 0 && h[lo].0 - h[lo - 1].0 <= JUNCTION_GAP_M {
+            lo -= 1;
+        }
+        h[lo..]
+            .iter()
+            .filter(|e| supported(e.1))
+            .nth(rank)
+            .map_or(h[(lo + rank).min(count - 1)].0, |e| e.0)
+    }
+
+    #[test]
+    fn junction_height_sorts_only_what_it_reads_and_reads_as_a_full_sort() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for round in 0..300 {
+            let count = rng.random_range(1..900);
+            // Heights on a 0.5 mm lattice (ties) or free, in one run or with gaps; up to every
+            // point unsupported, so the count runs past the sorted part, or off the end.
+            let pitch = if round % 2 == 0 { 0.0005 } else { 0.0 };
+            let spread = [0.005, 0.04, 0.2][round % 3];
+            let mut heights: Vec<(f64, u32)> = (0..count)
+                .map(|i| {
+                    let h: f64 = rng.random_range(1e-4..spread);
+                    let h = if pitch > 0.0 {
+                        (h / pitch).ceil() * pitch
+                    } else {
+                        h
+                    };
+                    (h, i as u32)
+                })
+                .collect();
+            let cut = rng.random_range(0.0..1.0f64);
+            let supported = |i: u32| ((i as f64 * 0.618_034).fract()) >= cut;
+            let want = junction_height_fully_sorted(&heights, supported);
+            assert_eq!(
+                junction_height(&mut heights, supported),
+                want,
+                "round {round}"
+            );
+        }
     }
 
     /// [`Refine::Junction`] of the paper's frame of `vertices`, without the up prior.
