@@ -61,6 +61,8 @@ pub struct SearchOutcome {
 pub struct Searcher {
     eval: LossEvaluator,
     neighbours: Vec<(f32, u32)>,
+    /// Each cloud point's nearest points, itself among them, as far as any query reads them.
+    near: NearestCache,
     cands: heapless::Vec<Point, BATCH>,
     verts: heapless::Vec<Point, MAX_VERTICES>,
 }
@@ -92,6 +94,8 @@ impl Searcher {
         let mut iterations = 1usize;
         let mut cycles = 0usize;
         let k = limits.k.max(1);
+        // Enough for any vertex count, so the hypotheses of one cloud share the lists.
+        self.near.on(points, k + MAX_VERTICES);
         // Moves made so far, and per vertex the move count when its neighbours last failed to
         // improve the loss: while no vertex has moved since, trying them again would repeat
         // the same evaluations with the same outcome, so they are skipped (the search ends
@@ -167,25 +171,128 @@ impl Searcher {
     /// The k points nearest v_q, near to far, excluding the vertices themselves. Ties are
     /// broken by index, so the order is a function of the cloud alone.
     fn nearest(&mut self, points: &[Point], idx: &[u32], q: usize, k: usize) {
-        let c = points[idx[q] as usize];
+        // The k nearest that are not vertices are among the k + (n + 1) nearest of all
+        // (the lists hold k + MAX_VERTICES).
+        let list = self.near.of(points, idx[q]);
         self.neighbours.clear();
-        self.neighbours.extend(
-            points
-                .iter()
-                .enumerate()
-                .map(|(i, p)| (dist2(p, &c), i as u32)),
-        );
-        // The vertices themselves go last: cheaper than filtering every point against them.
-        for &v in idx {
-            self.neighbours[v as usize].0 = f32::INFINITY;
+        self.neighbours
+            .extend(list.iter().filter(|e| !idx.contains(&e.1)).take(k).copied());
+    }
+}
+
+/// The `want` nearest points of each cloud point asked for, computed once per point and
+/// cloud: a search's vertex asks again from the same point on each turn it has not moved,
+/// and the hypotheses of one cloud revisit the same points.
+#[derive(Debug, Default, Clone)]
+struct NearestCache {
+    /// Fingerprint and length of the cloud, and the list length, the lists were made for.
+    built: Option<(u64, usize, usize)>,
+    /// Per point: whether its list is made.
+    made: Vec<bool>,
+    /// The lists, `want` (or all points, when fewer) per point, near to far.
+    lists: Vec<(f32, u32)>,
+    scratch: Vec<(f32, u32)>,
+}
+
+impl NearestCache {
+    /// Readies the lists of `want` points for `points`, keeping those made for the same
+    /// cloud and length.
+    fn on(&mut self, points: &[Point], want: usize) {
+        let want = want.min(points.len());
+        let key = (crate::cloud::fingerprint(points), points.len(), want);
+        if self.built != Some(key) {
+            self.built = Some(key);
+            self.made.clear();
+            self.made.resize(points.len(), false);
+            self.lists.clear();
+            self.lists.resize(points.len() * want, (0.0, 0));
         }
-        let free = points.len() - idx.len();
-        let cmp = |a: &(f32, u32), b: &(f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-        let keep = k.min(free);
-        if keep < self.neighbours.len() && keep > 0 {
-            self.neighbours.select_nth_unstable_by(keep - 1, cmp);
+    }
+
+    /// The points nearest point `c` of `points` (the cloud of the last [`Self::on`]), near
+    /// to far, ties by index (so `c` itself comes first of those at distance 0).
+    fn of(&mut self, points: &[Point], c: u32) -> &[(f32, u32)] {
+        let want = self.built.map_or(0, |b| b.2);
+        let at = c as usize * want;
+        if !self.made[c as usize] {
+            let p = points[c as usize];
+            self.scratch.clear();
+            self.scratch.extend(
+                points
+                    .iter()
+                    .enumerate()
+                    .map(|(i, x)| (dist2(x, &p), i as u32)),
+            );
+            // Squared distances are never negative, so their bits order as they do.
+            let key = |e: &(f32, u32)| (e.0.to_bits(), e.1);
+            if want < self.scratch.len() && want > 0 {
+                self.scratch.select_nth_unstable_by_key(want - 1, key);
+            }
+            self.scratch.truncate(want);
+            self.scratch.sort_unstable_by_key(key);
+            self.lists[at..at + want].copy_from_slice(&self.scratch);
+            self.made[c as usize] = true;
         }
-        self.neighbours.truncate(keep);
-        self.neighbours.sort_unstable_by(cmp);
+        &self.lists[at..at + want]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The k nearest non-vertices of v_q by brute force: every point's distance, vertices
+    /// last, sorted by (distance, index).
+    fn nearest_by_sorting(points: &[Point], idx: &[u32], q: usize, k: usize) -> Vec<(f32, u32)> {
+        let c = points[idx[q] as usize];
+        let mut all: Vec<(f32, u32)> = (0..points.len() as u32)
+            .filter(|i| !idx.contains(i))
+            .map(|i| (dist2(&points[i as usize], &c), i))
+            .collect();
+        all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        all.truncate(k);
+        all
+    }
+
+    #[test]
+    fn cached_neighbours_are_those_of_a_full_sort() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut s = Searcher::new();
+        for round in 0..60 {
+            // Clouds on a 1 mm lattice (ties and duplicate points) or free; some smaller
+            // than k + the vertices, so the lists hold the whole cloud.
+            let len = rng.random_range(6..400);
+            let lattice = round % 2 == 0;
+            let points: Vec<Point> = (0..len)
+                .map(|_| {
+                    [0, 1, 2].map(|_| {
+                        let x = rng.random_range(-0.01f32..0.01);
+                        if lattice { (x * 1e3).round() * 1e-3 } else { x }
+                    })
+                })
+                .collect();
+            let k = [8, 3, 12][round % 3];
+            // Several vertex sets on the same cloud: the lists are reused between them.
+            for _ in 0..5 {
+                let n = rng.random_range(3..=(MAX_VERTICES - 1).min(len - 1));
+                let mut idx: VertexIndices = VertexIndices::new();
+                while idx.len() <= n {
+                    let i = rng.random_range(0..len as u32);
+                    if !idx.contains(&i) {
+                        let _ = idx.push(i);
+                    }
+                }
+                s.near.on(&points, k + MAX_VERTICES);
+                for q in 0..idx.len() {
+                    s.nearest(&points, &idx, q, k);
+                    assert_eq!(
+                        s.neighbours,
+                        nearest_by_sorting(&points, &idx, q, k),
+                        "round {round}, q {q}"
+                    );
+                }
+            }
+        }
     }
 }
