@@ -176,20 +176,14 @@ impl CellGrid {
         true
     }
 
-    /// Calls `f` with the input index and coordinates of every point in the 27 cells around
-    /// point `i` that comes after it in the grid's cell order: a superset of its later
-    /// neighbours within the radius, for callers with their own distance test. Asked for
-    /// every point, each pair of points in neighbouring cells is proposed exactly once (half
-    /// the work of a symmetric graph built from both ends).
-    #[inline]
-    pub fn for_each_later_candidate(&self, i: usize, f: impl FnMut(u32, &Point)) {
-        self.for_each_later_candidate_within(i, 1, f);
-    }
-
-    /// As [`CellGrid::for_each_later_candidate`], over the cells up to `reach` cells away on
-    /// each axis: a grid built for radius r / `reach` proposes the later neighbours within r
-    /// from a smaller box ((2 reach + 1)^3 cells of r / reach: 58 % of the 27 cells' volume
-    /// at reach 2).
+    /// Calls `f` with the input index and coordinates of every point in the cells up to
+    /// `reach` cells away on each axis from point `i`'s (the 27 cells around it at reach 1)
+    /// that comes after it in the grid's cell order: a superset of its later neighbours
+    /// within `reach` cells' width, for callers with their own distance test. Asked for every
+    /// point, each pair of points in such cells is proposed exactly once (half the work of a
+    /// symmetric graph built from both ends). A grid built for radius r / `reach` proposes
+    /// the neighbours within r from a smaller box: (2 reach + 1)^3 cells of r / reach, 58 %
+    /// of the 27 cells' volume at reach 2.
     #[inline]
     pub fn for_each_later_candidate_within(
         &self,
@@ -252,6 +246,24 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
+    /// The pairs `for_each_later_candidate_within(.., reach, ..)` proposes over every point,
+    /// checked to be proposed once each, with the coordinates of the proposed point.
+    fn proposed_pairs(
+        grid: &CellGrid,
+        points: &[Point],
+        reach: u32,
+    ) -> std::collections::BTreeSet<(usize, usize)> {
+        let mut pairs = std::collections::BTreeSet::new();
+        for i in 0..points.len() {
+            grid.for_each_later_candidate_within(i, reach, |j, q| {
+                assert_eq!(*q, points[j as usize]);
+                let key = (i.min(j as usize), i.max(j as usize));
+                assert!(i != j as usize && pairs.insert(key), "pair {key:?} twice");
+            });
+        }
+        pairs
+    }
+
     #[test]
     fn later_candidates_within_two_half_cells_propose_each_pair_within_r_once() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
@@ -261,14 +273,7 @@ mod tests {
         let r = 0.004f32;
         let mut grid = CellGrid::new();
         grid.build(&points, f64::from(r) / 2.0);
-        let mut pairs = std::collections::BTreeSet::new();
-        for i in 0..points.len() {
-            grid.for_each_later_candidate_within(i, 2, |j, q| {
-                assert_eq!(*q, points[j as usize]);
-                let key = (i.min(j as usize), i.max(j as usize));
-                assert!(i != j as usize && pairs.insert(key), "pair {key:?} twice");
-            });
-        }
+        let pairs = proposed_pairs(&grid, &points, 2);
         let mut within = 0;
         for i in 0..points.len() {
             for j in i + 1..points.len() {
@@ -290,14 +295,7 @@ mod tests {
         let r = 0.003;
         let mut grid = CellGrid::new();
         grid.build(&points, r);
-        let mut pairs = std::collections::BTreeSet::new();
-        for i in 0..points.len() {
-            grid.for_each_later_candidate(i, |j, q| {
-                assert_eq!(*q, points[j as usize]);
-                let key = (i.min(j as usize), i.max(j as usize));
-                assert!(i != j as usize && pairs.insert(key), "pair {key:?} twice");
-            });
-        }
+        let pairs = proposed_pairs(&grid, &points, 1);
         for i in 0..points.len() {
             grid.for_each_neighbor(i, |j| {
                 let j = j as usize;

@@ -142,7 +142,8 @@ impl Geodesic {
     fn build(&mut self, cloud: &[Point]) {
         let r = GRAPH_RADIUS_M;
         self.grid.build(cloud, f64::from(r) / 2.0);
-        // Each pair once (`for_each_later_candidate`), counted into both rows' degrees, then
+        // Each pair once (`for_each_later_candidate_within`), counted into both rows'
+        // degrees, then
         // scattered into the rows. Dijkstra's distances do not depend on the order of a
         // row's edges, only on the set.
         self.pairs.clear();

@@ -271,7 +271,7 @@ const JUNCTION_NEIGHBOURS: usize = 5;
 /// from the lower quartile lets a piece beside the stem not set the bifurcation.
 const JUNCTION_GAP_M: f64 = 0.002;
 const JUNCTION_RUN_FROM: f64 = 0.25;
-/// Heights sorted past the quartile and the rank before the rest are (see `bifurcation`).
+/// Heights sorted past the quartile and the rank before the rest are (`junction_height`).
 const SORTED_PAST_RANK: usize = 32;
 
 /// Depth noise of a D4xx lies along the viewing ray and is several times the lateral error,
