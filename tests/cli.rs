@@ -178,6 +178,39 @@ fn synth_is_deterministic_and_eval_pose_reads_it() {
     }
     let text = teabud(&["eval-pose", a.to_str().unwrap()]);
     assert!(String::from_utf8_lossy(&text.stdout).contains("correct"));
+    // `--extracted` hands each estimate the voxel-filtered, capped cloud; without it the
+    // estimate takes the whole PLY.
+    let points_in = |extracted: bool| -> Vec<u64> {
+        let rows = d.path().join("rows.jsonl");
+        let mut args = vec![
+            "eval-pose",
+            a.to_str().unwrap(),
+            "--methods",
+            "opvsm",
+            "--max-points",
+            "150",
+            "--per-cloud",
+            rows.to_str().unwrap(),
+        ];
+        if extracted {
+            args.push("--extracted");
+        }
+        let o = teabud(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        std::fs::read_to_string(&rows)
+            .unwrap()
+            .lines()
+            .map(|l| {
+                serde_json::from_str::<serde_json::Value>(l).unwrap()["points_in"]
+                    .as_u64()
+                    .unwrap()
+            })
+            .collect()
+    };
+    let (whole, extracted) = (points_in(false), points_in(true));
+    assert_eq!(whole.len(), 6);
+    assert!(whole.iter().all(|&n| n > 150), "{whole:?}");
+    assert!(extracted.iter().all(|&n| n <= 150), "{extracted:?}");
 }
 
 #[test]

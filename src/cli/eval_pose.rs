@@ -88,6 +88,7 @@ impl EvalPoseCmd {
             serde_json::from_str(&text).with_context(|| format!("{}", gt_path.display()))?;
         let take = self.limit.unwrap_or(usize::MAX);
         let mut clouds = Vec::new();
+        let mut voxel = VoxelFilter::new();
         for c in gt.clouds.iter().take(take) {
             let pts = ply::read(self.dir.join(&c.file))?;
             let truth = c.pose().with_context(|| {
@@ -110,12 +111,7 @@ impl EvalPoseCmd {
             };
             let points = if self.extracted {
                 let mut out = Vec::new();
-                VoxelFilter::new().filter_capped(
-                    &pts.points,
-                    self.pose.voxel,
-                    self.pose.max_points,
-                    &mut out,
-                );
+                voxel.filter_capped(&pts.points, self.pose.voxel, self.pose.max_points, &mut out);
                 out
             } else {
                 pts.points
@@ -154,6 +150,7 @@ impl EvalPoseCmd {
                         "fits": e.map(|e| e.fits),
                         "refits": e.map(|e| e.refits),
                         "hypothesis": e.and_then(|e| e.hypothesis),
+                        "points_in": e.map(|e| e.points_in),
                         "points_used": e.map(|e| e.points_used),
                         "denoised": e.map(|e| e.denoised),
                         "truncated": e.map(|e| e.truncated),

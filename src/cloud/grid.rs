@@ -246,6 +246,14 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
+    /// `n` points uniform in a 20 mm cube, from `seed`.
+    fn cube_cloud(seed: u64, n: usize) -> Vec<Point> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|_| [0, 1, 2].map(|_| rng.random_range(-0.01f32..0.01)))
+            .collect()
+    }
+
     /// The pairs `for_each_later_candidate_within(.., reach, ..)` proposes over every point,
     /// checked to be proposed once each, with the coordinates of the proposed point.
     fn proposed_pairs(
@@ -266,10 +274,7 @@ mod tests {
 
     #[test]
     fn later_candidates_within_two_half_cells_propose_each_pair_within_r_once() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
-        let points: Vec<Point> = (0..800)
-            .map(|_| [0, 1, 2].map(|_| rng.random_range(-0.01f32..0.01)))
-            .collect();
+        let points = cube_cloud(6, 800);
         let r = 0.004f32;
         let mut grid = CellGrid::new();
         grid.build(&points, f64::from(r) / 2.0);
@@ -288,10 +293,7 @@ mod tests {
 
     #[test]
     fn later_candidates_propose_each_neighbour_pair_once() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-        let points: Vec<Point> = (0..600)
-            .map(|_| [0, 1, 2].map(|_| rng.random_range(-0.01f32..0.01)))
-            .collect();
+        let points = cube_cloud(5, 600);
         let r = 0.003;
         let mut grid = CellGrid::new();
         grid.build(&points, r);

@@ -143,9 +143,8 @@ impl Geodesic {
         let r = GRAPH_RADIUS_M;
         self.grid.build(cloud, f64::from(r) / 2.0);
         // Each pair once (`for_each_later_candidate_within`), counted into both rows'
-        // degrees, then
-        // scattered into the rows. Dijkstra's distances do not depend on the order of a
-        // row's edges, only on the set.
+        // degrees, then scattered into the rows. Dijkstra's distances do not depend on the
+        // order of a row's edges, only on the set.
         self.pairs.clear();
         self.offsets.clear();
         self.offsets.resize(cloud.len() + 1, 0);
