@@ -59,7 +59,7 @@ pub struct RefineBuffers {
     stem: Vec<Point>,
     /// Offsets from the stem's end of the points that can lie in a [`densest_ray`] cylinder,
     /// as columns (x, y, z) for a vectorised count.
-    core: [Vec<f64>; 3],
+    core: [Vec<f32>; 3],
     /// The candidate directions of [`densest_ray`].
     dirs: Vec<Vector3<f64>>,
     heights: Vec<(f64, u32)>,
@@ -308,7 +308,7 @@ const RAY_RADIUS_M: f64 = 0.002;
 const RAY_LENGTH_M: f64 = 0.016;
 const RAY_CANDIDATES_M: (f64, f64) = (0.004, 0.020);
 /// Candidate directions counted together in [`densest_ray`].
-const RAY_LANES: usize = 4;
+const RAY_LANES: usize = 8;
 
 /// The direction from `from` along which the cloud is densest within a thin cylinder: the
 /// stem leaving its end. Candidates are the directions to the points 4-20 mm away within
@@ -337,7 +337,7 @@ fn densest_ray(
         }
         if d2 < cyl * cyl {
             for (c, x) in core.iter_mut().zip(u.iter()) {
-                c.push(*x);
+                c.push(*x as f32);
             }
         }
         let dist = u.norm();
@@ -353,8 +353,8 @@ fn densest_ray(
 
 /// The direction of `dirs` with the highest smooth count of the points `core` (offsets from
 /// the stem's end, coordinate by coordinate), the first on ties: [`densest_ray`]'s counting,
-/// in 4-wide f64 vectors where the CPU has AVX2 (the same code, so the same bits).
-fn densest_of(dirs: &[Vector3<f64>], core: &[Vec<f64>; 3]) -> Option<Vector3<f64>> {
+/// in 8-wide f32 vectors where the CPU has AVX2 (the same code, so the same bits).
+fn densest_of(dirs: &[Vector3<f64>], core: &[Vec<f32>; 3]) -> Option<Vector3<f64>> {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2, checked just above.
@@ -365,31 +365,33 @@ fn densest_of(dirs: &[Vector3<f64>], core: &[Vec<f64>; 3]) -> Option<Vector3<f64
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn densest_of_avx2(dirs: &[Vector3<f64>], core: &[Vec<f64>; 3]) -> Option<Vector3<f64>> {
+fn densest_of_avx2(dirs: &[Vector3<f64>], core: &[Vec<f32>; 3]) -> Option<Vector3<f64>> {
     densest_of_lanes(dirs, core)
 }
 
 /// The body of [`densest_of`], inlined into each vector width.
 #[inline(always)]
-fn densest_of_lanes(dirs: &[Vector3<f64>], core: &[Vec<f64>; 3]) -> Option<Vector3<f64>> {
+fn densest_of_lanes(dirs: &[Vector3<f64>], core: &[Vec<f32>; 3]) -> Option<Vector3<f64>> {
     // A smooth count per direction (weight 1 on the axis, 0 at the radius), so that a point
     // moved by rounding does not flip the choice. Directions go in lanes of RAY_LANES, each
-    // lane summing its points in the cloud's order with nalgebra's arithmetic (`u.dot(d)`,
-    // `(u - d s)^2`) written out: the same sums bit for bit, but vectorised across lanes.
+    // lane summing its points in the cloud's order, in f32 (the offsets are within 18 mm,
+    // the weights in 0..1: rounding moves a count by about 1e-5 of a point, and the same
+    // code gives the same bits at either vector width).
     let [cx, cy, cz] = core;
-    let mut best = (0.0f64, None);
+    let (len, r2_max) = (RAY_LENGTH_M as f32, (RAY_RADIUS_M * RAY_RADIUS_M) as f32);
+    let mut best = (0.0f32, None);
     for chunk in dirs.chunks(RAY_LANES) {
         let lane = |c: usize| chunk[c.min(chunk.len() - 1)];
-        let dx: [f64; RAY_LANES] = std::array::from_fn(|c| lane(c).x);
-        let dy: [f64; RAY_LANES] = std::array::from_fn(|c| lane(c).y);
-        let dz: [f64; RAY_LANES] = std::array::from_fn(|c| lane(c).z);
-        let mut count = [0.0f64; RAY_LANES];
+        let dx: [f32; RAY_LANES] = std::array::from_fn(|c| lane(c).x as f32);
+        let dy: [f32; RAY_LANES] = std::array::from_fn(|c| lane(c).y as f32);
+        let dz: [f32; RAY_LANES] = std::array::from_fn(|c| lane(c).z as f32);
+        let mut count = [0.0f32; RAY_LANES];
         for ((&ux, &uy), &uz) in cx.iter().zip(cy).zip(cz) {
             for c in 0..RAY_LANES {
                 let s = ux * dx[c] + uy * dy[c] + uz * dz[c];
                 let (px, py, pz) = (ux - dx[c] * s, uy - dy[c] * s, uz - dz[c] * s);
-                let r2 = (px * px + py * py + pz * pz) / (RAY_RADIUS_M * RAY_RADIUS_M);
-                let inside = (s > 0.0) & (s < RAY_LENGTH_M) & (r2 < 1.0);
+                let r2 = (px * px + py * py + pz * pz) / r2_max;
+                let inside = (s > 0.0) & (s < len) & (r2 < 1.0);
                 count[c] += if inside { 1.0 - r2 } else { 0.0 };
             }
         }
@@ -1032,6 +1034,80 @@ pub(crate) fn three_arms(stem_columns: i32) -> (Vec<Point>, [Point; 4]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The f32 count picks the direction an f64 count of the same points picks, wherever
+    /// the two best f64 counts are apart by more than the f32 rounding could move them.
+    #[test]
+    fn densest_count_in_f32_picks_the_f64_direction() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut decided = 0;
+        for round in 0..200 {
+            // A stem-like line of points along a random direction, and scattered ones.
+            let axis = Vector3::new(
+                rng.random_range(-0.5..0.5),
+                rng.random_range(-0.5..0.5),
+                1.0,
+            )
+            .normalize();
+            let pts: Vec<Vector3<f64>> = (0..rng.random_range(20..300))
+                .map(|i| {
+                    let jitter = Vector3::new(
+                        rng.random_range(-0.003..0.003),
+                        rng.random_range(-0.003..0.003),
+                        rng.random_range(-0.003..0.003),
+                    );
+                    if i % 3 == 0 {
+                        jitter * 5.0
+                    } else {
+                        axis * rng.random_range(0.0..0.018) + jitter
+                    }
+                })
+                .collect();
+            let dirs: Vec<Vector3<f64>> = pts
+                .iter()
+                .filter(|u| (0.004..0.02).contains(&u.norm()))
+                .map(|u| u.normalize())
+                .collect();
+            let core: [Vec<f32>; 3] =
+                std::array::from_fn(|k| pts.iter().map(|u| u[k] as f32).collect());
+            let reference: Vec<f64> = dirs
+                .iter()
+                .map(|d| {
+                    pts.iter()
+                        .map(|u| {
+                            let s = u.dot(d);
+                            let r2 = (u - d * s).norm_squared() / (RAY_RADIUS_M * RAY_RADIUS_M);
+                            if s > 0.0 && s < RAY_LENGTH_M && r2 < 1.0 {
+                                1.0 - r2
+                            } else {
+                                0.0
+                            }
+                        })
+                        .sum()
+                })
+                .collect();
+            let mut order: Vec<usize> = (0..dirs.len()).collect();
+            order.sort_by(|&a, &b| reference[b].total_cmp(&reference[a]).then(a.cmp(&b)));
+            let got = densest_of(&dirs, &core);
+            match order.as_slice() {
+                [] => assert_eq!(got, None, "round {round}"),
+                [best, rest @ ..] => {
+                    if rest
+                        .first()
+                        .is_none_or(|&next| reference[*best] - reference[next] > 1e-3)
+                    {
+                        assert_eq!(got, Some(dirs[*best]), "round {round}");
+                        decided += 1;
+                    }
+                }
+            }
+        }
+        assert!(
+            decided > 150,
+            "only {decided} rounds had a clear best direction"
+        );
+    }
 
     fn pose(origin: [f64; 3], z: [f64; 3]) -> Pose {
         Pose::from_axes(Vector3::from(origin), Vector3::from(z), Vector3::z()).unwrap()
