@@ -599,12 +599,12 @@ fn junction_height(heights: &mut [(f64, u32)], mut supported: impl FnMut(u32) ->
     // `heights[..sorted]` are the least heights, in order.
     let mut sorted = (lo0 + rank + SORTED_PAST_RANK + 1).min(count);
     if sorted < count {
-        heights.select_nth_unstable_by_key(sorted, height_key);
+        heights.select_nth_unstable_by_key(sorted, value_point_key);
     }
-    heights[..sorted].sort_unstable_by_key(height_key);
+    heights[..sorted].sort_unstable_by_key(value_point_key);
     let mut sort_through = |heights: &mut [(f64, u32)], at: usize| {
         if at >= sorted {
-            heights[sorted..].sort_unstable_by_key(height_key);
+            heights[sorted..].sort_unstable_by_key(value_point_key);
             sorted = count;
         }
     };
@@ -630,9 +630,9 @@ fn junction_height(heights: &mut [(f64, u32)], mut supported: impl FnMut(u32) ->
     h
 }
 
-/// A sort key of (height, point) pairs with non-negative heights, whose bits order as they
-/// do: by height, then by point.
-fn height_key(e: &(f64, u32)) -> (u64, u32) {
+/// A sort key of (value, point) pairs with non-negative values (the bifurcation's heights,
+/// the snap's distances), whose bits order as the values do: by value, then by point.
+fn value_point_key(e: &(f64, u32)) -> (u64, u32) {
     (e.0.to_bits(), e.1)
 }
 
@@ -678,10 +678,10 @@ fn supported_near(
     );
     // Only the nearest SNAP_CANDIDATES are read, so only they are sorted.
     if order.len() > SNAP_CANDIDATES {
-        order.select_nth_unstable_by_key(SNAP_CANDIDATES - 1, height_key);
+        order.select_nth_unstable_by_key(SNAP_CANDIDATES - 1, value_point_key);
         order.truncate(SNAP_CANDIDATES);
     }
-    order.sort_unstable_by_key(height_key);
+    order.sort_unstable_by_key(value_point_key);
     // Bounded: on a cloud of strays, the scan would otherwise be quadratic.
     known.on(cloud);
     order

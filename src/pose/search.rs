@@ -242,8 +242,8 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
-    /// The k nearest non-vertices of v_q by brute force: every point's distance, vertices
-    /// last, sorted by (distance, index).
+    /// The k nearest non-vertices of v_q by brute force: every other point's distance,
+    /// sorted by (distance, index).
     fn nearest_by_sorting(points: &[Point], idx: &[u32], q: usize, k: usize) -> Vec<(f32, u32)> {
         let c = points[idx[q] as usize];
         let mut all: Vec<(f32, u32)> = (0..points.len() as u32)
