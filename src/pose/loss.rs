@@ -128,13 +128,16 @@ impl Edge {
     fn dist2_inside(&self, p: &Point) -> f32 {
         let w = [p[0] - self.a[0], p[1] - self.a[1], p[2] - self.a[2]];
         let t = (w[0] * self.e[0] + w[1] * self.e[1] + w[2] * self.e[2]) * self.inv_len2;
-        if t > 0.0 && t < 1.0 {
-            let q = [
-                w[0] - t * self.e[0],
-                w[1] - t * self.e[1],
-                w[2] - t * self.e[2],
-            ];
-            q[0] * q[0] + q[1] * q[1] + q[2] * q[2]
+        let q = [
+            w[0] - t * self.e[0],
+            w[1] - t * self.e[1],
+            w[2] - t * self.e[2],
+        ];
+        // Computed whatever `t` is, then selected: a branch here keeps the callers' lanes of
+        // points from vectorising.
+        let d = q[0] * q[0] + q[1] * q[1] + q[2] * q[2];
+        if (t > 0.0) & (t < 1.0) {
+            d
         } else {
             f32::INFINITY
         }
@@ -583,8 +586,9 @@ impl LossEvaluator {
                 // Its edge (as `Edge::dist2_inside`).
                 let t = (wx * ex[c] + wy * ey[c] + wz * ez[c]) * il[c];
                 let (qx, qy, qz) = (wx - t * ex[c], wy - t * ey[c], wz - t * ez[c]);
-                let de = if t > 0.0 && t < 1.0 {
-                    qx * qx + qy * qy + qz * qz
+                let d = qx * qx + qy * qy + qz * qz;
+                let de = if (t > 0.0) & (t < 1.0) {
+                    d
                 } else {
                     f32::INFINITY
                 };
@@ -633,15 +637,14 @@ impl LossEvaluator {
                 ov[c] = if take { 0 } else { iv };
             }
             for j in 0..n {
+                let (ex, ey, ez, il) = (&ex[j], &ey[j], &ez[j], &il[j]);
                 for c in 0..BATCH {
-                    let t = (wx[c] * ex[j][c] + wy[c] * ey[j][c] + wz[c] * ez[j][c]) * il[j][c];
-                    let (qx, qy, qz) = (
-                        wx[c] - t * ex[j][c],
-                        wy[c] - t * ey[j][c],
-                        wz[c] - t * ez[j][c],
-                    );
-                    let de = if t > 0.0 && t < 1.0 {
-                        qx * qx + qy * qy + qz * qz
+                    let t = (wx[c] * ex[c] + wy[c] * ey[c] + wz[c] * ez[c]) * il[c];
+                    let (qx, qy, qz) = (wx[c] - t * ex[c], wy[c] - t * ey[c], wz[c] - t * ez[c]);
+                    // Computed in every lane, then selected (as `Edge::dist2_inside`).
+                    let d = qx * qx + qy * qy + qz * qz;
+                    let de = if (t > 0.0) & (t < 1.0) {
+                        d
                     } else {
                         f32::INFINITY
                     };
