@@ -343,28 +343,30 @@ pub struct LossEvaluator {
     other_e: Vec<(f32, u8)>,
 }
 
-/// [`assign`] for the first `m` lanes of a batch: squared distances and owners of the nearest
-/// vertex (`sv`, `ov`) and edge (`se`, `oe`) per lane, rooted here lane by lane.
-#[allow(clippy::too_many_arguments)]
+/// [`assign`]'s choice for one lane, from the squared distances and owners of the nearest
+/// vertex and edge: the owner's distance and its element. Branch-free, so that it stays in
+/// the lanes' vectors.
 #[inline(always)]
-fn assign_lanes(
+fn owner_lane(n: usize, sv: f32, ov: u8, se: f32, oe: u8) -> (f32, u8) {
+    let (rv, re) = (sv.sqrt(), se.sqrt());
+    // `edge_wins` on the roots: the edge must beat the vertex by the tolerance.
+    let edge = re < rv - TIE_TOLERANCE;
+    (
+        if edge { re } else { rv },
+        if edge { (n + 1) as u8 + oe } else { ov },
+    )
+}
+
+/// Adds the first `m` lanes' distances `r` to their owners' sums.
+#[inline(always)]
+fn add_lanes(
     accs: &mut [[Acc; 2 * MAX_VERTICES]; BATCH],
-    n: usize,
     m: usize,
-    sv: &[f32; BATCH],
-    ov: &[u8; BATCH],
-    se: &[f32; BATCH],
-    oe: &[u8; BATCH],
+    r: &[f32; BATCH],
+    owner: &[u8; BATCH],
 ) {
-    let rv: [f32; BATCH] = std::array::from_fn(|c| sv[c].sqrt());
-    let re: [f32; BATCH] = std::array::from_fn(|c| se[c].sqrt());
     for c in 0..m {
-        // `edge_wins` on the roots: the edge must beat the vertex by the tolerance.
-        if re[c] < rv[c] - TIE_TOLERANCE {
-            accs[c][n + 1 + oe[c] as usize].add(re[c]);
-        } else {
-            accs[c][ov[c] as usize].add(rv[c]);
-        }
+        accs[c][owner[c] as usize].add(r[c]);
     }
 }
 
@@ -479,6 +481,8 @@ impl LossEvaluator {
                 }
             }
             let mut skip = [false; BATCH];
+            let mut r = [0f32; BATCH];
+            let mut owner = [0u8; BATCH];
             if bounded {
                 let mut near2: [f32; BATCH] =
                     std::array::from_fn(|c| d2(&[px[c], py[c], pz[c]], &vq));
@@ -488,25 +492,13 @@ impl LossEvaluator {
                     }
                 }
                 for c in 0..BATCH {
-                    let owner = if edge_wins(dv2[c], de2[c]) {
-                        de2[c]
-                    } else {
-                        dv2[c]
-                    };
-                    skip[c] =
-                        near2[c].sqrt() - radius > owner.sqrt() + TIE_TOLERANCE + BOUND_MARGIN;
+                    (r[c], owner[c]) = owner_lane(n, dv2[c], iv[c], de2[c], je[c]);
+                    skip[c] = near2[c].sqrt() - radius > r[c] + TIE_TOLERANCE + BOUND_MARGIN;
                 }
             }
             for (c, p) in chunk.iter().enumerate() {
                 if skip[c] {
-                    assign(
-                        &mut self.base,
-                        n,
-                        dv2[c],
-                        iv[c] as usize,
-                        de2[c],
-                        je[c] as usize,
-                    );
+                    self.base[owner[c] as usize].add(r[c]);
                 } else {
                     self.pts.push(*p);
                     self.other_v.push((dv2[c], iv[c]));
@@ -572,17 +564,16 @@ impl LossEvaluator {
         let rows = self.pts.iter().zip(&self.other_v).zip(&self.other_e);
         for ((p, &(dv2, iv)), &(de2, je)) in rows {
             let (wx, wy, wz) = (p[0] - v0[0], p[1] - v0[1], p[2] - v0[2]);
-            let mut sv = [0f32; BATCH];
-            let mut se = [0f32; BATCH];
-            let mut ov = [0u8; BATCH];
-            let mut oe = [0u8; BATCH];
+            let mut r = [0f32; BATCH];
+            let mut owner = [0u8; BATCH];
+            // Every lane's body is branch-free (`|` and `&`, selects), so it is one vector.
             for c in 0..BATCH {
                 // The candidate as a vertex (as `d2`), ties to the lower index.
                 let (dx, dy, dz) = (p[0] - cx[c], p[1] - cy[c], p[2] - cz[c]);
                 let d = dx * dx + dy * dy + dz * dz;
-                let take = d < dv2 || (d == dv2 && q < iv as usize);
-                sv[c] = if take { d } else { dv2 };
-                ov[c] = if take { q as u8 } else { iv };
+                let take = (d < dv2) | ((d == dv2) & (q < iv as usize));
+                let sv = if take { d } else { dv2 };
+                let ov = if take { q as u8 } else { iv };
                 // Its edge (as `Edge::dist2_inside`).
                 let t = (wx * ex[c] + wy * ey[c] + wz * ez[c]) * il[c];
                 let (qx, qy, qz) = (wx - t * ex[c], wy - t * ey[c], wz - t * ez[c]);
@@ -592,11 +583,12 @@ impl LossEvaluator {
                 } else {
                     f32::INFINITY
                 };
-                let take = de < de2 || (de == de2 && de.is_finite() && jq < je);
-                se[c] = if take { de } else { de2 };
-                oe[c] = if take { jq } else { je };
+                let take = (de < de2) | ((de == de2) & de.is_finite() & (jq < je));
+                let se = if take { de } else { de2 };
+                let oe = if take { jq } else { je };
+                (r[c], owner[c]) = owner_lane(n, sv, ov, se, oe);
             }
-            assign_lanes(&mut accs, n, m, &sv, &ov, &se, &oe);
+            add_lanes(&mut accs, m, &r, &owner);
         }
         self.combine_lanes(&accs, cands, out);
     }
@@ -654,7 +646,12 @@ impl LossEvaluator {
                     oe[c] = if take { j as u8 } else { oe[c] };
                 }
             }
-            assign_lanes(&mut accs, n, m, &sv, &ov, &se, &oe);
+            let mut r = [0f32; BATCH];
+            let mut owner = [0u8; BATCH];
+            for c in 0..BATCH {
+                (r[c], owner[c]) = owner_lane(n, sv[c], ov[c], se[c], oe[c]);
+            }
+            add_lanes(&mut accs, m, &r, &owner);
         }
         self.combine_lanes(&accs, cands, out);
     }
