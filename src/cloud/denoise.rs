@@ -110,9 +110,8 @@ impl RayMedian {
             for &(_, j) in self.keyed[lo..hi].iter().step_by(step) {
                 let q = &self.rays[j as usize];
                 let (du, dv) = (q[0] - r[0], q[1] - r[1]);
-                if du * du + dv * dv <= reach2 && (q[2] - r[2]).abs() <= gate {
-                    self.window.push(q[2]);
-                }
+                let near = (du * du + dv * dv <= reach2) & ((q[2] - r[2]).abs() <= gate);
+                super::push_if(&mut self.window, q[2], near);
             }
         }
         if self.window.is_empty() {

@@ -99,10 +99,35 @@ pub fn dist2(a: &Point, b: &Point) -> f32 {
     d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 }
 
+/// Appends `value` when `keep`, with no branch on `keep`: where a test passes at random (a
+/// neighbour search's distance test), a mispredicted branch per candidate costs more than the
+/// write.
+#[inline(always)]
+pub fn push_if<T: Copy>(out: &mut Vec<T>, value: T, keep: bool) {
+    let len = out.len();
+    out.push(value);
+    out.truncate(len + usize::from(keep));
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn push_if_keeps_exactly_the_kept_values_in_order() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let mut out = vec![-1];
+        let mut want = vec![-1];
+        for i in 0..1000 {
+            let keep = rng.random_bool(0.3);
+            push_if(&mut out, i, keep);
+            if keep {
+                want.push(i);
+            }
+        }
+        assert_eq!(out, want);
+    }
 
     /// Special values, then random bit patterns (every magnitude, NaNs and infinities).
     fn values() -> Vec<f32> {

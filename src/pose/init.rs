@@ -122,7 +122,7 @@ pub struct Geodesic {
     grid: crate::cloud::grid::CellGrid,
     offsets: Vec<u32>,
     edges: Vec<(u32, f32)>,
-    /// Build scratch: each edge once, and each row's fill position.
+    /// Build scratch: each edge once (its squared length), and each row's fill position.
     pairs: Vec<(u32, u32, f32)>,
     cursor: Vec<u32>,
     dist: Vec<[f32; GEO_TIPS]>,
@@ -148,16 +148,19 @@ impl Geodesic {
         self.pairs.clear();
         self.offsets.clear();
         self.offsets.resize(cloud.len() + 1, 0);
+        // A quarter or so of the candidates are edges, at random: the test is branch-free
+        // (`push_if`; the squared length kept, its root taken once per edge below).
         for (i, p) in cloud.iter().enumerate() {
             let (pairs, offsets) = (&mut self.pairs, &mut self.offsets);
+            let mut degree = 0;
             self.grid.for_each_later_candidate_within(i, 2, |j, q| {
                 let d = dist2(p, q);
-                if d <= r * r && d > 0.0 {
-                    pairs.push((i as u32, j, d.sqrt()));
-                    offsets[i + 1] += 1;
-                    offsets[j as usize + 1] += 1;
-                }
+                let edge = (d <= r * r) & (d > 0.0);
+                crate::cloud::push_if(pairs, (i as u32, j, d), edge);
+                degree += u32::from(edge);
+                offsets[j as usize + 1] += u32::from(edge);
             });
+            offsets[i + 1] += degree;
         }
         for i in 0..cloud.len() {
             self.offsets[i + 1] += self.offsets[i];
@@ -166,7 +169,8 @@ impl Geodesic {
         self.cursor.extend_from_slice(&self.offsets[..cloud.len()]);
         self.edges.clear();
         self.edges.resize(self.pairs.len() * 2, (0, 0.0));
-        for &(i, j, w) in &self.pairs {
+        for &(i, j, d) in &self.pairs {
+            let w = d.sqrt();
             for (a, b) in [(i, j), (j, i)] {
                 let at = &mut self.cursor[a as usize];
                 self.edges[*at as usize] = (b, w);

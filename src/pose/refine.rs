@@ -504,11 +504,12 @@ fn junction_pass(
     for _ in 0..3 {
         let top = (v0 - base).dot(&dir) - BELOW_V0_M;
         stem_buf.clear();
-        stem_buf.extend(cloud.iter().filter(|p| {
+        for p in cloud {
             let w = vec3(p) - base;
             let s = w.dot(&dir);
-            (w - dir * s).norm() < STEM_RADIUS_M && s > -BELOW_V0_M && s < top
-        }));
+            let near = ((w - dir * s).norm() < STEM_RADIUS_M) & (s > -BELOW_V0_M) & (s < top);
+            crate::cloud::push_if(stem_buf, *p, near);
+        }
         if stem_buf.len() < MIN_STEM_POINTS {
             break;
         }
@@ -560,9 +561,8 @@ fn bifurcation(
     for (i, p) in cloud.iter().enumerate() {
         let w = vec3(p) - base;
         let s = w.dot(&dir);
-        if s > 0.0 && lateral(w - dir * s) > OFF_STEM_M {
-            heights.push((s, i as u32));
-        }
+        let off = (s > 0.0) & (lateral(w - dir * s) > OFF_STEM_M);
+        crate::cloud::push_if(heights, (s, i as u32), off);
     }
     let count = heights.len();
     // A stray point (a flying pixel, a speck of noise) must not mark the bifurcation: only
