@@ -128,13 +128,30 @@ impl Edge {
     fn dist2_inside(&self, p: &Point) -> f32 {
         let w = [p[0] - self.a[0], p[1] - self.a[1], p[2] - self.a[2]];
         let t = (w[0] * self.e[0] + w[1] * self.e[1] + w[2] * self.e[2]) * self.inv_len2;
+        if t > 0.0 && t < 1.0 {
+            let q = [
+                w[0] - t * self.e[0],
+                w[1] - t * self.e[1],
+                w[2] - t * self.e[2],
+            ];
+            q[0] * q[0] + q[1] * q[1] + q[2] * q[2]
+        } else {
+            f32::INFINITY
+        }
+    }
+
+    /// [`Edge::dist2_inside`] for code that runs in lanes: the same value, computed whatever
+    /// the foot's position and then selected. A branch there keeps the lanes from being one
+    /// vector; one point at a time, the branch that skips the work is the faster.
+    #[inline(always)]
+    fn dist2_inside_selected(&self, p: &Point) -> f32 {
+        let w = [p[0] - self.a[0], p[1] - self.a[1], p[2] - self.a[2]];
+        let t = (w[0] * self.e[0] + w[1] * self.e[1] + w[2] * self.e[2]) * self.inv_len2;
         let q = [
             w[0] - t * self.e[0],
             w[1] - t * self.e[1],
             w[2] - t * self.e[2],
         ];
-        // Computed whatever `t` is, then selected: a branch here keeps the callers' lanes of
-        // points from vectorising.
         let d = q[0] * q[0] + q[1] * q[1] + q[2] * q[2];
         if (t > 0.0) & (t < 1.0) {
             d
@@ -473,7 +490,7 @@ impl LossEvaluator {
                         continue;
                     }
                     for c in 0..BATCH {
-                        let d = e.dist2_inside(&[px[c], py[c], pz[c]]);
+                        let d = e.dist2_inside_selected(&[px[c], py[c], pz[c]]);
                         let take = d < de2[c];
                         de2[c] = if take { d } else { de2[c] };
                         je[c] = if take { j as u8 } else { je[c] };
@@ -574,7 +591,7 @@ impl LossEvaluator {
                 let take = (d < dv2) | ((d == dv2) & (q < iv as usize));
                 let sv = if take { d } else { dv2 };
                 let ov = if take { q as u8 } else { iv };
-                // Its edge (as `Edge::dist2_inside`).
+                // Its edge (as `Edge::dist2_inside_selected`).
                 let t = (wx * ex[c] + wy * ey[c] + wz * ez[c]) * il[c];
                 let (qx, qy, qz) = (wx - t * ex[c], wy - t * ey[c], wz - t * ez[c]);
                 let d = qx * qx + qy * qy + qz * qz;
@@ -633,7 +650,7 @@ impl LossEvaluator {
                 for c in 0..BATCH {
                     let t = (wx[c] * ex[c] + wy[c] * ey[c] + wz[c] * ez[c]) * il[c];
                     let (qx, qy, qz) = (wx[c] - t * ex[c], wy[c] - t * ey[c], wz[c] - t * ez[c]);
-                    // Computed in every lane, then selected (as `Edge::dist2_inside`).
+                    // As `Edge::dist2_inside_selected`.
                     let d = qx * qx + qy * qy + qz * qz;
                     let de = if (t > 0.0) & (t < 1.0) {
                         d
