@@ -146,18 +146,22 @@ impl Edge {
     #[inline(always)]
     fn dist2_inside_selected(&self, p: &Point) -> f32 {
         let w = [p[0] - self.a[0], p[1] - self.a[1], p[2] - self.a[2]];
-        let t = (w[0] * self.e[0] + w[1] * self.e[1] + w[2] * self.e[2]) * self.inv_len2;
-        let q = [
-            w[0] - t * self.e[0],
-            w[1] - t * self.e[1],
-            w[2] - t * self.e[2],
-        ];
-        let d = q[0] * q[0] + q[1] * q[1] + q[2] * q[2];
-        if (t > 0.0) & (t < 1.0) {
-            d
-        } else {
-            f32::INFINITY
-        }
+        inside_selected(w, self.e, self.inv_len2)
+    }
+}
+
+/// [`Edge::dist2_inside_selected`] from the offset `w` of the point from the edge's start,
+/// the edge's direction `e` and its inverse squared length: the form the candidate lanes
+/// hold their edges in.
+#[inline(always)]
+fn inside_selected(w: [f32; 3], e: [f32; 3], inv_len2: f32) -> f32 {
+    let t = (w[0] * e[0] + w[1] * e[1] + w[2] * e[2]) * inv_len2;
+    let q = [w[0] - t * e[0], w[1] - t * e[1], w[2] - t * e[2]];
+    let d = q[0] * q[0] + q[1] * q[1] + q[2] * q[2];
+    if (t > 0.0) & (t < 1.0) {
+        d
+    } else {
+        f32::INFINITY
     }
 }
 
@@ -591,15 +595,8 @@ impl LossEvaluator {
                 let take = (d < dv2) | ((d == dv2) & (q < iv as usize));
                 let sv = if take { d } else { dv2 };
                 let ov = if take { q as u8 } else { iv };
-                // Its edge (as `Edge::dist2_inside_selected`).
-                let t = (wx * ex[c] + wy * ey[c] + wz * ez[c]) * il[c];
-                let (qx, qy, qz) = (wx - t * ex[c], wy - t * ey[c], wz - t * ez[c]);
-                let d = qx * qx + qy * qy + qz * qz;
-                let de = if (t > 0.0) & (t < 1.0) {
-                    d
-                } else {
-                    f32::INFINITY
-                };
+                // Its edge.
+                let de = inside_selected([wx, wy, wz], [ex[c], ey[c], ez[c]], il[c]);
                 let take = (de < de2) | ((de == de2) & de.is_finite() & (jq < je));
                 let se = if take { de } else { de2 };
                 let oe = if take { jq } else { je };
@@ -648,15 +645,7 @@ impl LossEvaluator {
             for j in 0..n {
                 let (ex, ey, ez, il) = (&ex[j], &ey[j], &ez[j], &il[j]);
                 for c in 0..BATCH {
-                    let t = (wx[c] * ex[c] + wy[c] * ey[c] + wz[c] * ez[c]) * il[c];
-                    let (qx, qy, qz) = (wx[c] - t * ex[c], wy[c] - t * ey[c], wz[c] - t * ez[c]);
-                    // As `Edge::dist2_inside_selected`.
-                    let d = qx * qx + qy * qy + qz * qz;
-                    let de = if (t > 0.0) & (t < 1.0) {
-                        d
-                    } else {
-                        f32::INFINITY
-                    };
+                    let de = inside_selected([wx[c], wy[c], wz[c]], [ex[c], ey[c], ez[c]], il[c]);
                     // The first nearest edge wins exact ties, as in `nearest`.
                     let take = de < se[c];
                     se[c] = if take { de } else { se[c] };
